@@ -1,0 +1,33 @@
+# Two commands do everything on a fresh machine: `make run` and `make test`.
+# Both create the virtual environment on first use.
+SHELL := /bin/bash
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed-stamp
+DURATION ?=
+CONFIG ?= services/aerodisp.toml
+
+.PHONY: run test bench lint venv clean verify-units
+
+venv: $(STAMP)
+
+$(STAMP): pyproject.toml
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --disable-pip-version-check -e '.[dev]'
+	@touch $(STAMP)
+
+run: $(STAMP)
+	$(VENV)/bin/aerodisp run --config $(CONFIG) --rig sim --log-dir logs $(if $(DURATION),--duration $(DURATION),)
+
+test: $(STAMP)
+	$(PY) -m pytest -q -p no:cacheprovider tests
+
+bench: $(STAMP)
+	$(PY) tests/bench/run.py --out bench.json
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check firmware tests
+
+clean:
+	rm -rf $(VENV) logs bench.json

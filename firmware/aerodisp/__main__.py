@@ -1,0 +1,3 @@
+from aerodisp.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,241 @@
+"""Typed configuration, validated once at the edge.
+
+Config is data: TOML files in `services/` (the payload) and `hw/` (cameras, boards, mounts,
+scenarios). Each section is a frozen dataclass; its fields carry their type and, in metadata, a
+range (`min`, `max`) or a set of `choices`. `load_dataclass` turns a TOML table into the
+dataclass and fails with one line naming the file, the dotted key and the reason:
+
+    services/aerodisp.toml: logbook.flush_interval_s: must be >= 0.05, got 0.0
+
+Deeper code receives the typed objects and never reads files or environment variables.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TypeVar
+
+T = TypeVar("T")
+
+
+class ConfigError(ValueError):
+    """A configuration mistake, already phrased as the one line the user sees."""
+
+
+def rng(lo: float | None = None, hi: float | None = None, **kw: Any) -> dict[str, Any]:
+    """Field metadata for a numeric range (inclusive)."""
+    return {"min": lo, "max": hi, **kw}
+
+
+def choices(*values: str) -> dict[str, Any]:
+    return {"choices": values}
+
+
+def read_toml(path: str | Path) -> dict[str, Any]:
+    p = Path(path)
+    try:
+        with p.open("rb") as f:
+            return tomllib.load(f)
+    except FileNotFoundError:
+        raise ConfigError(f"{p}: file not found") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{p}: not valid TOML: {e}") from None
+    except OSError as e:
+        raise ConfigError(f"{p}: cannot read: {e.strerror}") from None
+
+
+def _type_name(tp: Any) -> str:
+    return getattr(tp, "__name__", str(tp))
+
+
+def _coerce(value: Any, tp: Any, where: str, meta: dict[str, Any], src: str) -> Any:
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        if value is None:
+            return None
+        return _coerce(value, args[0], where, meta, src)
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, dict):
+            raise ConfigError(f"{src}: {where}: must be a table, got {type(value).__name__}")
+        return load_dataclass(tp, value, src, where)
+    if origin in (list, tuple):
+        if not isinstance(value, list):
+            raise ConfigError(f"{src}: {where}: must be an array, got {type(value).__name__}")
+        args = typing.get_args(tp)
+        if origin is tuple and args and args[-1] is not Ellipsis:
+            if len(value) != len(args):
+                raise ConfigError(f"{src}: {where}: must have {len(args)} elements, got {len(value)}")
+            items = [_coerce(v, a, f"{where}[{i}]", meta, src) for i, (v, a) in enumerate(zip(value, args))]
+            return tuple(items)
+        elem = args[0] if args else Any
+        items = [_coerce(v, elem, f"{where}[{i}]", meta, src) for i, v in enumerate(value)]
+        return tuple(items) if origin is tuple else items
+    if origin is dict:
+        if not isinstance(value, dict):
+            raise ConfigError(f"{src}: {where}: must be a table, got {type(value).__name__}")
+        return dict(value)
+    if tp is Any:
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"{src}: {where}: must be a number, got {value!r}")
+        value = float(value)
+    elif tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{src}: {where}: must be an integer, got {value!r}")
+    elif tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{src}: {where}: must be true or false, got {value!r}")
+    elif tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{src}: {where}: must be a string, got {value!r}")
+    lo, hi = meta.get("min"), meta.get("max")
+    if lo is not None and value < lo:
+        raise ConfigError(f"{src}: {where}: must be >= {lo}, got {value}")
+    if hi is not None and value > hi:
+        raise ConfigError(f"{src}: {where}: must be <= {hi}, got {value}")
+    ch = meta.get("choices")
+    if ch is not None and value not in ch:
+        raise ConfigError(f"{src}: {where}: must be one of {', '.join(map(str, ch))}, got {value!r}")
+    return value
+
+
+def load_dataclass(cls: type[T], table: dict[str, Any], src: str | Path, prefix: str = "") -> T:
+    """Build dataclass `cls` from a TOML table; unknown keys, wrong types, out-of-range fail."""
+    src = str(src)
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    for key in table:
+        if key not in fields:
+            where = f"{prefix}.{key}" if prefix else key
+            known = ", ".join(sorted(fields))
+            raise ConfigError(f"{src}: {where}: unknown key (known: {known})")
+    kwargs = {}
+    for name, f in fields.items():
+        where = f"{prefix}.{name}" if prefix else name
+        if name in table:
+            kwargs[name] = _coerce(table[name], hints[name], where, dict(f.metadata), src)
+        elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+            raise ConfigError(f"{src}: {where}: required key missing")
+    try:
+        obj = cls(**kwargs)
+    except (ValueError, TypeError) as e:
+        raise ConfigError(f"{src}: {prefix or cls.__name__}: {e}") from None
+    return obj
+
+
+def load_file(cls: type[T], path: str | Path) -> T:
+    return load_dataclass(cls, read_toml(path), path)
+
+
+# ---------------------------------------------------------------------------------------------
+# The payload configuration (services/aerodisp.toml). Each subsystem owns one section.
+# Paths inside are relative to the file that names them, resolved at load.
+
+
+@dataclass(frozen=True)
+class RigConfig:
+    kind: str = field(default="sim", metadata=choices("sim", "oak", "replay"))
+    scenario: str = "../hw/scenarios/table3_4_uav_3c.toml"  # sim only
+    replay_dir: str = ""  # replay only: a frame folder
+    camera: str = "../hw/cameras/report-640x480.toml"
+    targets: str = "../hw/boards/table3_4_targets.toml"
+    fps: float = field(default=60.0, metadata=rng(1.0, 240.0))
+    seed: int = field(default=1, metadata=rng(0))
+    realtime: bool = True
+
+
+@dataclass(frozen=True)
+class MeasureConfig:
+    method: str = field(default="pose", metadata=choices("pose", "dlt"))
+    window_scale: float = field(default=3.0, metadata=rng(1.5, 10.0))
+    hue_red_max_deg: float = field(default=12.0, metadata=rng(1.0, 40.0))
+    sat_min: int = field(default=90, metadata=rng(0, 255))
+    val_min: int = field(default=50, metadata=rng(0, 255))
+    depth_patch_mm: float = field(default=14.0, metadata=rng(2.0, 100.0))
+    depth_min_valid_frac: float = field(default=0.3, metadata=rng(0.0, 1.0))
+    dlt_eta: float = field(default=0.125, metadata=rng(0.0, 1.0))
+
+
+@dataclass(frozen=True)
+class LogbookConfig:
+    enabled: bool = True
+    record_on_start: bool = True  # False: wait for MAV_CMD_VIDEO_START_CAPTURE or arming
+    log_dir: str = "/var/lib/aerodisp/logs"
+    chunk_size_bytes: int = field(default=262_144, metadata=rng(16_384, 64 * 1024 * 1024))
+    zstd_level: int = field(default=1, metadata=rng(1, 19))
+    flush_interval_s: float = field(default=1.0, metadata=rng(0.05, 60.0))
+    rotate_interval_s: float = field(default=60.0, metadata=rng(1.0, 3600.0))
+    rotate_max_bytes: int = field(default=2 * 1024**3, metadata=rng(1_048_576, 4 * 1024**3 - 1))
+    crop_rgb_px: int = field(default=64, metadata=rng(8, 512))
+    crop_depth_px: int = field(default=32, metadata=rng(8, 512))
+    full_frame_hz: float = field(default=1.0, metadata=rng(0.0, 60.0))
+    full_depth_hz: float = field(default=5.0, metadata=rng(0.0, 60.0))
+    reserve_mb: float = field(default=200.0, metadata=rng(0.0))
+    prune_oldest: bool = False
+    queue_max_records: int = field(default=4096, metadata=rng(16))
+
+
+@dataclass(frozen=True)
+class MavlinkConfig:
+    enabled: bool = True
+    # "udp:127.0.0.1:14555" (payload binds, autopilot sends to it) or "serial:/dev/serial0:921600"
+    autopilot: str = "udp:127.0.0.1:14560"
+    source_system: int = field(default=1, metadata=rng(1, 255))
+    companion_component: int = field(default=191, metadata=rng(1, 255))
+    camera_component: int = field(default=100, metadata=rng(1, 255))
+    telemetry_hz: float = field(default=50.0, metadata=rng(1.0, 400.0))
+    timesync_hz: float = field(default=5.0, metadata=rng(0.1, 50.0))
+    stale_after_s: float = field(default=0.5, metadata=rng(0.01, 10.0))
+    link_timeout_s: float = field(default=3.0, metadata=rng(0.5, 60.0))
+
+
+@dataclass(frozen=True)
+class DownlinkConfig:
+    enabled: bool = True
+    summary_hz: float = field(default=2.0, metadata=rng(0.1, 10.0))
+    window_s: float = field(default=10.0, metadata=rng(1.0, 120.0))
+    named_values: bool = True
+
+
+@dataclass(frozen=True)
+class SimAutopilotConfig:
+    # Companion link of the simulated autopilot: "udp:127.0.0.1:14560" (sends there) or "pty"
+    companion: str = "udp:127.0.0.1:14560"
+    gcs: str = "udp:127.0.0.1:14550"
+    system_id: int = field(default=1, metadata=rng(1, 255))
+    boot_offset_s: float = field(default=-1234.5, metadata=rng(-1e6, 1e6))
+    drift_ppm: float = field(default=20.0, metadata=rng(-500.0, 500.0))
+    link_jitter_ms: float = field(default=1.0, metadata=rng(0.0, 100.0))
+    gps_time: bool = True
+
+
+@dataclass(frozen=True)
+class PayloadConfig:
+    rig: RigConfig = field(default_factory=RigConfig)
+    measure: MeasureConfig = field(default_factory=MeasureConfig)
+    logbook: LogbookConfig = field(default_factory=LogbookConfig)
+    mavlink: MavlinkConfig = field(default_factory=MavlinkConfig)
+    downlink: DownlinkConfig = field(default_factory=DownlinkConfig)
+    sim_autopilot: SimAutopilotConfig = field(default_factory=SimAutopilotConfig)
+    source: str = ""  # the file it came from; paths in it are relative to its folder
+
+    def resolve(self, rel: str) -> Path:
+        """A path named in the config, relative to the config file's folder."""
+        p = Path(rel)
+        if p.is_absolute() or not self.source:
+            return p
+        return (Path(self.source).parent / p).resolve()
+
+
+def load_payload_config(path: str | Path) -> PayloadConfig:
+    table = read_toml(path)
+    table = dict(table)
+    cfg = load_dataclass(PayloadConfig, table, path)
+    return dataclasses.replace(cfg, source=str(path))

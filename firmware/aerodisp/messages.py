@@ -1,0 +1,327 @@
+"""The message catalogue: every record that crosses a service, goes to disk or goes on air.
+
+Defined once here, typed, with units in the names. The logbook writes these records (JSON
+encoding with a JSON Schema generated from the dataclass, one MCAP channel per record type) and
+the downlink packs them; nothing else invents a record shape.
+
+Time: every record has `t_mono_ns`, the host monotonic clock (see `aerodisp.timebase`).
+Axes: displacements are in the reference board's frame (x, y as the board's dot coordinates,
+z = x cross y, positive towards the camera), in mm, relative to the target's first measured
+position. An axis that could not be measured is None, never NaN and never a guess.
+"""
+
+from __future__ import annotations
+
+import base64
+import dataclasses
+import json
+import types
+import typing
+from dataclasses import dataclass, field
+from typing import Any
+
+SCHEMA_VERSION = 1
+
+# MAV_SEVERITY values, so events map 1:1 to STATUSTEXT.
+SEV_EMERGENCY, SEV_ALERT, SEV_CRITICAL, SEV_ERROR, SEV_WARNING, SEV_NOTICE, SEV_INFO, SEV_DEBUG = range(8)
+
+LOCK_LOCKED = "locked"  # measured this frame
+LOCK_COASTING = "coasting"  # missed a few frames, still searching its window
+LOCK_LOST = "lost"  # not seen; re-acquisition by full-frame search
+LOCK_STATES = (LOCK_LOCKED, LOCK_COASTING, LOCK_LOST)
+
+
+_REGISTRY: dict[str, type] = {}
+
+
+def record(topic: str):
+    """Register a dataclass as a catalogue record published on `topic`."""
+
+    def wrap(cls):
+        cls.TOPIC = topic
+        cls.SCHEMA_NAME = f"aerodisp.{cls.__name__}"
+        _REGISTRY[cls.SCHEMA_NAME] = cls
+        return cls
+
+    return wrap
+
+
+def registry() -> dict[str, type]:
+    return dict(_REGISTRY)
+
+
+# ---------------------------------------------------------------------------------------------
+# Encoding: to plain dicts (bytes as base64) and back, and a JSON Schema per record type.
+
+
+def to_dict(obj: Any) -> Any:
+    if dataclasses.is_dataclass(obj):
+        return {f.name: to_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, bytes | bytearray | memoryview):
+        return base64.b64encode(bytes(obj)).decode("ascii")
+    if isinstance(obj, list | tuple):
+        return [to_dict(v) for v in obj]
+    if isinstance(obj, float) and obj != obj:  # NaN must never reach a record
+        return None
+    return obj
+
+
+def _hints(cls) -> dict[str, Any]:
+    cached = cls.__dict__.get("_hints_cache")
+    if cached is None:
+        cached = typing.get_type_hints(cls)
+        cls._hints_cache = cached
+    return cached
+
+
+def _from(tp: Any, v: Any) -> Any:
+    if v is None:
+        return None
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        return _from(args[0], v)
+    if dataclasses.is_dataclass(tp):
+        return from_dict(tp, v)
+    if origin in (list, tuple):
+        args = typing.get_args(tp)
+        elem = args[0] if args else Any
+        items = [_from(elem, x) for x in v]
+        return tuple(items) if origin is tuple else items
+    if tp is bytes:
+        return base64.b64decode(v)
+    if tp is float:
+        return float(v)
+    return v
+
+
+def from_dict(cls, d: dict[str, Any]):
+    hints = _hints(cls)
+    kwargs = {f.name: _from(hints[f.name], d[f.name]) for f in dataclasses.fields(cls) if f.name in d}
+    return cls(**kwargs)
+
+
+def encode_json(obj: Any) -> bytes:
+    return json.dumps(to_dict(obj), separators=(",", ":"), allow_nan=False).encode()
+
+
+def decode_json(cls, data: bytes | str):
+    return from_dict(cls, json.loads(data))
+
+
+def _schema_of(tp: Any) -> dict[str, Any]:
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        inner = _schema_of(args[0])
+        return {"anyOf": [inner, {"type": "null"}]}
+    if dataclasses.is_dataclass(tp):
+        return json_schema(tp, top=False)
+    if origin in (list, tuple):
+        args = typing.get_args(tp)
+        elem = args[0] if args else Any
+        return {"type": "array", "items": _schema_of(elem)}
+    if tp is bytes:
+        return {"type": "string", "contentEncoding": "base64"}
+    return {int: {"type": "integer"}, float: {"type": "number"}, str: {"type": "string"},
+            bool: {"type": "boolean"}}.get(tp, {})
+
+
+def json_schema(cls, top: bool = True) -> dict[str, Any]:
+    hints = _hints(cls)
+    props = {}
+    for f in dataclasses.fields(cls):
+        s = _schema_of(hints[f.name])
+        if f.metadata.get("doc"):
+            s = {**s, "description": f.metadata["doc"]}
+        props[f.name] = s
+    schema: dict[str, Any] = {"type": "object", "title": cls.__name__, "properties": props}
+    if cls.__doc__:
+        schema["description"] = " ".join(cls.__doc__.split())
+    if top:
+        schema["$comment"] = f"aerodisp schema version {SCHEMA_VERSION}"
+    return schema
+
+
+def doc(text: str, **kw) -> Any:
+    """A field with a description that lands in the JSON Schema."""
+    return field(metadata={"doc": text}, **kw)
+
+
+# ---------------------------------------------------------------------------------------------
+# Measurement
+
+
+@dataclass(slots=True)
+class TargetSample:
+    """One ROI target in one frame."""
+
+    name: str
+    lock: str = doc("locked | coasting | lost")
+    u_px: float | None = doc("sub-pixel centre, distorted image column", default=None)
+    v_px: float | None = doc("sub-pixel centre, distorted image row", default=None)
+    x_mm: float | None = doc("displacement along board x", default=None)
+    y_mm: float | None = doc("displacement along board y", default=None)
+    z_mm: float | None = doc("displacement along board z (towards the camera)", default=None)
+    quality: float = doc("0..1: shape, contrast and fit residual combined", default=0.0)
+    depth_valid_frac: float | None = doc("valid fraction of the depth patch", default=None)
+
+
+@dataclass(slots=True)
+class TelemetryTag:
+    """The autopilot's state at a frame's capture instant, interpolated between messages."""
+
+    t_boot_ns: int | None = doc("autopilot boot clock at capture", default=None)
+    utc_ns: int | None = doc("UTC (Unix epoch) at capture, when the autopilot has GPS time", default=None)
+    sync_uncertainty_ns: int | None = doc("1-sigma uncertainty of the host-to-boot alignment", default=None)
+    q_wxyz: tuple[float, float, float, float] | None = doc("attitude quaternion, NED to body (slerp)", default=None)
+    pos_ned_m: tuple[float, float, float] | None = doc("LOCAL_POSITION_NED position", default=None)
+    vel_ned_m_s: tuple[float, float, float] | None = doc("LOCAL_POSITION_NED velocity", default=None)
+    lat_deg: float | None = None
+    lon_deg: float | None = None
+    alt_msl_m: float | None = None
+    age_ns: int | None = doc("age of the newest message used, at capture", default=None)
+    stale: bool = doc("True when telemetry is older than the configured limit", default=True)
+
+
+@record("/aerodisp/measurement")
+@dataclass(slots=True)
+class Measurement:
+    """Per frame: every ROI target's 3C displacement, the board solution and telemetry."""
+
+    t_mono_ns: int
+    seq: int
+    targets: list[TargetSample] = field(default_factory=list)
+    board_ok: bool = False
+    board_reproj_px: float | None = doc("RMS reprojection error of the reference dots", default=None)
+    cam_pos_board_mm: tuple[float, float, float] | None = doc("camera centre in the board frame", default=None)
+    method: str = doc("pose | dlt", default="pose")
+    latency_ns: int = doc("measurement cost of this frame", default=0)
+    telemetry: TelemetryTag | None = None
+
+
+@dataclass(slots=True)
+class TruthTarget:
+    name: str
+    x_mm: float
+    y_mm: float
+    z_mm: float
+
+
+@record("/sim/truth")
+@dataclass(slots=True)
+class SimTruth:
+    """Simulation only: the true camera pose and target positions (board frame, absolute)."""
+
+    t_mono_ns: int
+    seq: int
+    cam_pos_board_mm: tuple[float, float, float]
+    cam_q_board_wxyz: tuple[float, float, float, float] = doc("camera-to-board rotation")
+    targets: list[TruthTarget] = field(default_factory=list)
+    simulated: bool = True
+
+
+# ---------------------------------------------------------------------------------------------
+# Telemetry, time and events
+
+
+@record("/mavlink/raw")
+@dataclass(slots=True)
+class RawMavlink:
+    """MAVLink bytes as received from (rx) or sent to (tx) the autopilot link."""
+
+    t_mono_ns: int
+    direction: str
+    data: bytes
+
+
+@record("/time/sync")
+@dataclass(slots=True)
+class TimeSyncSample:
+    """One TIMESYNC round trip and the estimate after it."""
+
+    t_mono_ns: int = doc("host time at the midpoint of the round trip")
+    rtt_ns: int
+    tc1_ns: int = doc("autopilot boot time in the reply")
+    offset_ns: int = doc("estimate: t_boot = t_mono + offset (+ drift)")
+    drift_ppm: float = 0.0
+    uncertainty_ns: int = 0
+    used: bool = doc("kept by the minimum-RTT filter", default=False)
+    reboot: bool = False
+
+
+@record("/events")
+@dataclass(slots=True)
+class Event:
+    """Something an operator should know: target lost/regained, disk low, link lost..."""
+
+    t_mono_ns: int
+    severity: int = doc("MAV_SEVERITY: 0 emergency .. 7 debug")
+    source: str
+    text: str
+
+
+@record("/health")
+@dataclass(slots=True)
+class Health:
+    """Payload health, once a second."""
+
+    t_mono_ns: int
+    camera_fps: float = 0.0
+    frames: int = 0
+    drops: int = 0
+    latency_ms: float = 0.0
+    link_state: str = "down"
+    link_rx_errors: int = 0
+    sync_uncertainty_ns: int | None = None
+    storage_free_bytes: int | None = None
+    recording: bool = False
+    targets_locked: int = 0
+    targets_total: int = 0
+
+
+@dataclass(slots=True)
+class TargetSummary:
+    """Sliding-window summary of one ROI target, as sent to the ground."""
+
+    name: str
+    lock: str
+    latest_mm: tuple[float | None, float | None, float | None]
+    rms_mm: tuple[float | None, float | None, float | None]
+    dominant_hz: tuple[float | None, float | None, float | None]
+
+
+@record("/downlink/summary")
+@dataclass(slots=True)
+class Summary:
+    t_mono_ns: int
+    window_s: float
+    targets: list[TargetSummary] = field(default_factory=list)
+    health: Health | None = None
+
+
+@record("/session/info")
+@dataclass(slots=True)
+class SessionInfo:
+    """At the start of every log file: the configuration and calibration in force."""
+
+    t_mono_ns: int
+    software_version: str
+    config_toml: str = doc("the payload config as loaded")
+    camera_toml: str = doc("camera calibration (hw profile)")
+    targets_toml: str = doc("target board geometry")
+    rig: str = doc("sim | oak | replay")
+    segment: str = ""
+
+
+# Every record class in the catalogue, for the logbook's channel table.
+CATALOGUE: tuple[type, ...] = (Measurement, SimTruth, RawMavlink, TimeSyncSample, Event, Health, Summary,
+                              SessionInfo)
+
+
+def _check_catalogue() -> None:
+    for cls in CATALOGUE:
+        assert isinstance(getattr(cls, "TOPIC", None), str), cls
+
+
+_check_catalogue()
