@@ -1,0 +1,75 @@
+"""`aerodisp doctor`: what an integrator runs on a new companion board before the first flight.
+
+Each check prints one line, `ok`, `warn` or `FAIL`, with what was found; the exit code is 1 when
+any check failed. Nothing here changes the system.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.metadata
+import os
+import shutil
+import sys
+from pathlib import Path
+
+PINNED = ("numpy", "opencv-python-headless", "scipy", "pymavlink", "mavsdk", "pyserial", "zstandard", "mcap",
+          "depthai", "PyWavelets", "matplotlib")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("doctor", help="check this machine: packages, camera, autopilot port, storage, config")
+    p.add_argument("--config", default=None, help="payload config to check (default: the shipped one)")
+    p.add_argument("--no-camera", action="store_true", help="skip the USB camera search")
+    p.set_defaults(func=_doctor)
+
+
+def _checks(args: argparse.Namespace):
+    from aerodisp.config import ConfigError, load_payload_config
+    from aerodisp.supervisor.cli import DEFAULT_CONFIG
+
+    yield ("ok" if sys.version_info >= (3, 11) else "FAIL"), "python", sys.version.split()[0]
+    for name in PINNED:
+        try:
+            yield "ok", name, importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            yield "FAIL", name, "not installed (run `make venv`)"
+    cfg_path = args.config or str(DEFAULT_CONFIG)
+    try:
+        cfg = load_payload_config(cfg_path)
+        yield "ok", "config", cfg_path
+    except ConfigError as e:
+        yield "FAIL", "config", str(e)
+        return
+    log_dir = Path(os.environ.get("STATE_DIRECTORY", "").split(":")[0] or cfg.logbook.log_dir)
+    probe = log_dir if log_dir.exists() else next((p for p in log_dir.parents if p.exists()), Path("/"))
+    usage = shutil.disk_usage(probe)
+    free_mb = usage.free / 1e6
+    state = "ok" if free_mb > cfg.logbook.reserve_mb * 5 else ("warn" if free_mb > cfg.logbook.reserve_mb else "FAIL")
+    yield state, "storage", f"{log_dir}: {free_mb:.0f} MB free (reserve {cfg.logbook.reserve_mb:.0f} MB)"
+    writable = os.access(probe, os.W_OK)
+    yield ("ok" if writable else "FAIL"), "log dir writable", str(probe)
+    link = cfg.mavlink.autopilot
+    if "serial" in link or link.startswith("/dev/"):
+        dev = next((part for part in link.split(":") if part.startswith("/dev/")), link)
+        yield ("ok" if Path(dev).exists() else "FAIL"), "autopilot port", dev
+    else:
+        yield "ok", "autopilot link", link
+    if args.no_camera:
+        return
+    os.environ.setdefault("DEPTHAI_LEVEL", "error")
+    import depthai as dai
+
+    devices = dai.Device.getAllAvailableDevices()
+    if devices:
+        yield "ok", "OAK camera", ", ".join(d.getDeviceId() for d in devices)
+    else:
+        yield ("warn" if cfg.rig.kind != "oak" else "FAIL"), "OAK camera", "none found on USB"
+
+
+def _doctor(args: argparse.Namespace) -> int:
+    failed = 0
+    for state, what, detail in _checks(args):
+        print(f"{state:4s}  {what}: {detail}")
+        failed += state == "FAIL"
+    return 1 if failed else 0

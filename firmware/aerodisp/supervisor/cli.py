@@ -1,0 +1,38 @@
+"""`aerodisp run`: the whole payload, on the simulated rig, a replay folder or the OAK."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from pathlib import Path
+
+DEFAULT_CONFIG = Path(__file__).resolve().parents[3] / "services" / "aerodisp.toml"
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("run", help="run the payload: capture, measure, log, MAVLink (until Ctrl-C)",
+                       description="Run the whole payload service. Records from the start unless the config "
+                                   "sets logbook.record_on_start = false (then a MAVLink video-start command "
+                                   "starts a segment).")
+    p.add_argument("--config", default=str(DEFAULT_CONFIG), help="payload config TOML (default: %(default)s)")
+    p.add_argument("--rig", choices=("sim", "oak", "replay"), help="override rig.kind from the config")
+    p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    p.add_argument("--log-dir", metavar="DIR", help="where segments go (default: $STATE_DIRECTORY/logs, else "
+                                                   "logbook.log_dir)")
+    p.add_argument("--no-mavlink", action="store_true", help="run without the autopilot link")
+    p.set_defaults(func=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from aerodisp.config import load_payload_config
+    from aerodisp.supervisor.payload import Payload, default_log_dir
+
+    cfg = load_payload_config(args.config)
+    if args.no_mavlink:
+        cfg = dataclasses.replace(cfg, mavlink=dataclasses.replace(cfg.mavlink, enabled=False))
+    rig = args.rig or cfg.rig.kind
+    if args.duration is not None and args.duration <= 0:
+        print(f"aerodisp run: --duration: must be > 0, got {args.duration}")
+        return 2
+    payload = Payload(cfg, rig, default_log_dir(cfg, args.log_dir), args.duration)
+    return payload.run()

@@ -1,0 +1,398 @@
+"""The payload supervisor: builds every service from the config, wires them through the bus,
+watches them, restarts what dies, and tells systemd it is alive.
+
+    camera source --Frame--> measurement --Measurement--> bus --> recorder (MCAP)
+                                   ^                          +--> downlink (TUNNEL summaries, STATUSTEXT)
+    autopilot link --telemetry tag-+   camera component <--> recorder segments
+
+The measurement loop runs on its own thread and never waits on I/O: the recorder and the downlink
+only queue. On the simulated rig the supervisor also runs the simulated autopilot as a child
+process in its own process group slot (same group, so a kill of the group takes it too).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from aerodisp import __version__
+from aerodisp.capture.base import CaptureError, FrameSource
+from aerodisp.config import PayloadConfig
+from aerodisp.messages import (
+    LOCK_LOCKED,
+    SEV_CRITICAL,
+    SEV_ERROR,
+    SEV_INFO,
+    SEV_WARNING,
+    Event,
+    Health,
+    Measurement,
+    SessionInfo,
+)
+from aerodisp.supervisor.bus import Bus
+from aerodisp.supervisor.notify import Notifier
+from aerodisp.timebase import NS_PER_S, now_ns
+
+RESTART_BACKOFF_S = (0.5, 1.0, 2.0, 5.0, 10.0)
+WATCHDOG_STALL_S = 5.0  # no frame for this long: stop petting the systemd watchdog
+
+
+@dataclass
+class LoopStats:
+    frames: int = 0
+    last_frame_ns: int = 0
+    restarts: int = 0
+    latencies_ns: deque = field(default_factory=lambda: deque(maxlen=120))
+    frame_times_ns: deque = field(default_factory=lambda: deque(maxlen=240))
+    locked: int = 0
+    total: int = 0
+    error: str = ""
+
+
+def _read_text(path: Path) -> str:
+    try:
+        return path.read_text()
+    except OSError:
+        return ""
+
+
+class Payload:
+    def __init__(self, cfg: PayloadConfig, rig: str, log_dir: Path, duration_s: float | None = None,
+                 out=sys.stderr):
+        self.cfg = cfg
+        self.rig = rig
+        self.log_dir = log_dir
+        self.duration_s = duration_s
+        self.out = out
+        self.bus = Bus()
+        self.notifier = Notifier()
+        self.stop_event = threading.Event()
+        self.stats = LoopStats()
+        self.epoch_ns = now_ns()
+        self.source: FrameSource | None = None
+        self.scenario = None
+        self.recorder = None
+        self.link = None
+        self.camera = None
+        self.downlink = None
+        self._downlink_lock = threading.Lock()
+        self._autopilot: subprocess.Popen | None = None
+        self._autopilot_restarts = 0
+        self._measure_thread: threading.Thread | None = None
+        self._targets_text = ""
+        self._pipeline = None
+
+    # ------------------------------------------------------------------ building
+    def _make_source(self) -> FrameSource:
+        rc = self.cfg.rig
+        if self.rig == "sim":
+            from aerodisp.capture.sim import SimSource
+            from aerodisp.sim.scenario import load_scenario
+
+            self.scenario = load_scenario(self.cfg.resolve(rc.scenario))
+            src = SimSource(self.scenario, seed=rc.seed, realtime=rc.realtime, epoch_ns=self.epoch_ns,
+                            duration_s=None)
+            self._targets_text = src.targets_toml_text()
+            return src
+        if self.rig == "replay":
+            from aerodisp.capture.folder import FolderSource
+
+            folder = self.cfg.resolve(rc.replay_dir)
+            self._targets_text = _read_text(folder / "targets.toml")
+            return FolderSource(folder)
+        from aerodisp.capture.oak import OakSource
+        from aerodisp.measure.camera import load_camera_profile
+
+        profile = load_camera_profile(self.cfg.resolve(rc.camera))
+        self._targets_text = _read_text(self.cfg.resolve(rc.targets))
+        return OakSource(profile, fps=rc.fps)
+
+    def _make_pipeline(self, source: FrameSource):
+        from aerodisp.measure.pipeline import Pipeline
+        from aerodisp.measure.targets import parse_targets
+
+        where = "sim scenario" if self.rig == "sim" else str(self.cfg.resolve(self.cfg.rig.targets))
+        targets = parse_targets(self._targets_text, where)
+        return Pipeline(source.camera, targets, self.cfg.measure), targets
+
+    def _session(self) -> SessionInfo:
+        camera_text = ""
+        if self.scenario is not None:
+            camera_text = _read_text(Path(getattr(self.scenario, "camera_path", "")) or Path("/nonexistent"))
+        if not camera_text:
+            camera_text = _read_text(self.cfg.resolve(self.cfg.rig.camera))
+        return SessionInfo(t_mono_ns=now_ns(), software_version=__version__,
+                           config_toml=_read_text(Path(self.cfg.source)) if self.cfg.source else "",
+                           camera_toml=camera_text, targets_toml=self._targets_text, rig=self.rig)
+
+    def _start_autopilot_sim(self) -> None:
+        sa = self.cfg.sim_autopilot
+        cmd = [sys.executable, "-m", "aerodisp", "sim", "autopilot",
+               "--scenario", str(self.cfg.resolve(self.cfg.rig.scenario)),
+               "--seed", str(self.cfg.rig.seed), "--epoch-ns", str(self.epoch_ns),
+               "--companion", sa.companion, "--gcs", sa.gcs]
+        self._autopilot = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                           stderr=subprocess.PIPE, text=True)
+
+    def _build(self) -> None:
+        from aerodisp.logbook.recorder import Recorder
+
+        self.source = self._make_source()
+        self._pipeline, targets = self._make_pipeline(self.source)
+        self.stats.total = len(targets.rois)
+        if self.cfg.logbook.enabled:
+            self.log_dir.mkdir(parents=True, exist_ok=True)
+            self.recorder = Recorder(self.cfg.logbook, self.log_dir, self._session(), on_event=self.publish_event)
+            self.bus.subscribe(self.recorder.put)
+        if self.cfg.mavlink.enabled:
+            self._build_mavlink([r.name for r in targets.rois])
+
+    def _build_mavlink(self, roi_names: list[str]) -> None:
+        from aerodisp.mavlink.link import AutopilotLink
+
+        if self.rig == "sim":
+            self._start_autopilot_sim()
+        mc = self.cfg.mavlink
+        self.link = AutopilotLink(mc, on_record=self._on_link_record)
+        if self.recorder is not None:
+            from aerodisp.mavlink.camera import CameraComponent
+
+            self.camera = CameraComponent(self.link.encoder(mc.camera_component), self.recorder)
+            self.link.add_handler(self.camera.handle)
+            self.link.add_ticker(self.camera.tick, 10.0)
+        if self.cfg.downlink.enabled:
+            from aerodisp.mavlink.downlink import Downlink
+
+            self.downlink = Downlink(self.link.encoder(mc.companion_component), self.cfg.downlink, roi_names)
+            self.bus.subscribe(self._downlink_feed, Measurement, Event, Health)
+            self.link.add_ticker(self._downlink_tick, max(10.0, 4 * self.cfg.downlink.summary_hz))
+
+    # ------------------------------------------------------------------ wiring
+    def _on_link_record(self, rec: Any) -> None:
+        self.bus.publish(rec)
+        if isinstance(rec, Event):
+            self._print_event(rec)
+
+    def _downlink_feed(self, rec: Any) -> None:
+        with self._downlink_lock:
+            if isinstance(rec, Measurement):
+                self.downlink.feed(rec)
+            elif isinstance(rec, Event):
+                self.downlink.event(rec)
+            else:
+                self.downlink.feed_health(rec)
+
+    def _downlink_tick(self, t_ns: int) -> None:
+        with self._downlink_lock:
+            self.downlink.tick(t_ns)
+            summary = self.downlink.summary()
+        if summary is not None and self.recorder is not None and getattr(self, "_last_summary", None) is not summary:
+            self._last_summary = summary
+            self.recorder.put(summary)
+
+    def publish_event(self, ev: Event) -> None:
+        self.bus.publish(ev)
+        self._print_event(ev)
+
+    def _print_event(self, ev: Event) -> None:
+        if ev.severity <= SEV_WARNING or ev.severity == SEV_INFO:
+            self._line(f"[{ev.source}] {ev.text}", keep=True)
+
+    # ------------------------------------------------------------------ measurement loop
+    def _measure_once(self) -> None:
+        pipeline = self._pipeline
+        link = self.link
+        for frame in self.source.frames():
+            if self.stop_event.is_set():
+                break
+            m = pipeline.process(frame)
+            if link is not None:
+                m.telemetry = link.tag(frame.t_mono_ns)
+            self.bus.publish(m)
+            if self.recorder is not None:
+                self.recorder.put_frame(frame, m)
+            truth = frame.extra.get("truth")
+            if truth is not None:
+                self.bus.publish(truth)
+            for ev in pipeline.events():
+                self.publish_event(ev)
+            st = self.stats
+            st.frames += 1
+            st.last_frame_ns = now_ns()
+            st.latencies_ns.append(m.latency_ns)
+            st.frame_times_ns.append(frame.t_mono_ns)
+            st.locked = sum(1 for t in m.targets if t.lock == LOCK_LOCKED)
+
+    def _measure_loop(self) -> None:
+        failures = 0
+        while not self.stop_event.is_set():
+            try:
+                self._measure_once()
+                if self.rig != "oak":
+                    break  # a finite source ended
+            except CaptureError as e:
+                self.stats.error = str(e)
+                self.publish_event(Event(now_ns(), SEV_CRITICAL, "camera", f"camera lost: {e}"))
+            except Exception as e:  # noqa: BLE001 - the supervisor restarts the loop
+                self.stats.error = f"{type(e).__name__}: {e}"
+                self.publish_event(Event(now_ns(), SEV_ERROR, "measure", f"measurement crashed: {self.stats.error}"))
+            if self.stop_event.is_set():
+                break
+            self.stats.restarts += 1
+            delay = RESTART_BACKOFF_S[min(failures, len(RESTART_BACKOFF_S) - 1)]
+            failures += 1
+            self.stop_event.wait(delay)
+            if self.rig == "oak":
+                try:
+                    self.source.close()
+                    self.source = self._make_source()
+                except Exception as e:  # noqa: BLE001
+                    self.stats.error = f"camera restart failed: {e}"
+
+    # ------------------------------------------------------------------ health and status
+    def _camera_fps(self) -> float:
+        ts = list(self.stats.frame_times_ns)
+        if len(ts) < 2 or ts[-1] == ts[0]:
+            return 0.0
+        recent = [t for t in ts if t >= ts[-1] - NS_PER_S]
+        if len(recent) < 2:
+            return 0.0
+        return (len(recent) - 1) * NS_PER_S / (recent[-1] - recent[0])
+
+    def health(self) -> Health:
+        st = self.stats
+        lat = sorted(st.latencies_ns)
+        h = Health(t_mono_ns=now_ns(), camera_fps=round(self._camera_fps(), 2), frames=st.frames,
+                   drops=int(self.source.stats.get("dropped", 0)) if self.source else 0,
+                   latency_ms=(lat[len(lat) // 2] / 1e6) if lat else 0.0,
+                   targets_locked=st.locked, targets_total=st.total)
+        if self.link is not None:
+            ls = self.link.status()
+            h.link_state = ls.state
+            h.link_rx_errors = ls.rx_errors
+            h.sync_uncertainty_ns = self.link.timesync.uncertainty_ns
+        if self.recorder is not None:
+            ss = self.recorder.storage()
+            h.storage_free_bytes = ss.free_bytes
+            h.recording = ss.recording
+        return h
+
+    def _line(self, text: str, keep: bool = False) -> None:
+        tty = self.out.isatty()
+        if tty:
+            self.out.write("\r\x1b[2K" + text + ("\n" if keep else ""))
+        else:
+            self.out.write(text + "\n")
+        self.out.flush()
+
+    def _status_text(self, h: Health, elapsed_s: float) -> str:
+        rec = "REC" if h.recording else "idle"
+        free = f"{h.storage_free_bytes / 1e9:.1f}GB" if h.storage_free_bytes is not None else "-"
+        sync = f"{h.sync_uncertainty_ns / 1e3:.0f}us" if h.sync_uncertainty_ns is not None else "-"
+        return (f"t={elapsed_s:6.1f}s fps={h.camera_fps:5.1f} frames={h.frames} drops={h.drops} "
+                f"lat={h.latency_ms:.2f}ms locked={h.targets_locked}/{h.targets_total} "
+                f"link={h.link_state} rxerr={h.link_rx_errors} sync={sync} log={rec} free={free}")
+
+    def _check_autopilot(self) -> None:
+        p = self._autopilot
+        if p is None or p.poll() is None or self.stop_event.is_set():
+            return
+        err = (p.stderr.read() or "").strip().splitlines() if p.stderr else []
+        why = err[-1] if err else f"exit code {p.returncode}"
+        self.publish_event(Event(now_ns(), SEV_ERROR, "sim", f"simulated autopilot died ({why}); restarting"))
+        self._autopilot_restarts += 1
+        if self._autopilot_restarts <= 5:
+            self._start_autopilot_sim()
+
+    # ------------------------------------------------------------------ lifecycle
+    def run(self) -> int:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: self.stop_event.set())
+        try:
+            self._build()
+        except CaptureError as e:
+            print(f"aerodisp: camera: {e}", file=sys.stderr)
+            self.shutdown()
+            return 3
+        if self.recorder is not None and self.cfg.logbook.record_on_start:
+            ok, why = self.recorder.start_segment("start")
+            if not ok:
+                self.publish_event(Event(now_ns(), SEV_WARNING, "logbook", f"recording refused: {why}"))
+        if self.link is not None:
+            self.link.start()
+        self._measure_thread = threading.Thread(target=self._measure_loop, name="measure", daemon=True)
+        self._measure_thread.start()
+        self.notifier.ready(f"running on {self.rig} rig")
+        t0 = time.monotonic()
+        wd = self.notifier.watchdog_interval_s()
+        next_health = t0 + 1.0
+        next_wd = t0
+        while not self.stop_event.is_set():
+            self.stop_event.wait(0.1)
+            now = time.monotonic()
+            if self.duration_s is not None and now - t0 >= self.duration_s:
+                break
+            if not self._measure_thread.is_alive():
+                break  # a finite source (replay) ended
+            self._check_autopilot()
+            if wd is not None and now >= next_wd:
+                stalled = now_ns() - (self.stats.last_frame_ns or self.epoch_ns) > WATCHDOG_STALL_S * NS_PER_S
+                if not stalled:
+                    self.notifier.watchdog()
+                next_wd = now + wd
+            if now >= next_health:
+                h = self.health()
+                self.bus.publish(h)
+                text = self._status_text(h, now - t0)
+                self._line(text)
+                self.notifier.status(text)
+                next_health = now + 1.0
+        self.notifier.stopping()
+        self.stop_event.set()
+        self.shutdown()
+        if self.out.isatty():
+            self.out.write("\n")
+        print(f"aerodisp: stopped after {self.stats.frames} frames, {self.stats.restarts} restarts"
+              + (f", logs in {self.log_dir}" if self.recorder is not None else ""), file=self.out)
+        return 0
+
+    def shutdown(self) -> None:
+        self.stop_event.set()
+        if self.source is not None:
+            try:
+                self.source.close()
+            except Exception:  # noqa: BLE001
+                pass
+        if self._measure_thread is not None:
+            self._measure_thread.join(timeout=5.0)
+        if self.recorder is not None:
+            try:
+                self.recorder.stop_segment("stop")
+            finally:
+                self.recorder.close()
+        if self.link is not None:
+            self.link.stop()
+        if self._autopilot is not None and self._autopilot.poll() is None:
+            self._autopilot.terminate()
+            try:
+                self._autopilot.wait(timeout=3.0)
+            except subprocess.TimeoutExpired:
+                self._autopilot.kill()
+
+
+def default_log_dir(cfg: PayloadConfig, cli_log_dir: str | None) -> Path:
+    """--log-dir, else systemd's StateDirectory (STATE_DIRECTORY), else the config's log_dir."""
+    if cli_log_dir:
+        return Path(cli_log_dir)
+    state = os.environ.get("STATE_DIRECTORY")
+    if state:
+        return Path(state.split(":")[0]) / "logs"
+    return Path(cfg.logbook.log_dir)
