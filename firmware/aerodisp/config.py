@@ -161,6 +161,13 @@ class MeasureConfig:
     depth_patch_mm: float = field(default=14.0, metadata=rng(2.0, 100.0))
     depth_min_valid_frac: float = field(default=0.3, metadata=rng(0.0, 1.0))
     dlt_eta: float = field(default=0.125, metadata=rng(0.0, 1.0))
+    coast_s: float = field(default=0.15, metadata=rng(0.0, 5.0))  # missed this long -> lost
+    reacquire_gate_diam: float = field(default=2.5, metadata=rng(0.5, 20.0))  # re-acquire within N diameters
+    min_quality: float = field(default=0.5, metadata=rng(0.0, 1.0))
+    area_tol: float = field(default=0.12, metadata=rng(0.01, 1.0))  # area change that means partly hidden
+    board_tilt_from: str = field(default="depth", metadata=choices("depth", "pnp"))
+    board_depth_samples: int = field(default=24, metadata=rng(4, 200))  # per side of the board's grid
+    rolling_shutter_s: float = field(default=0.0, metadata=rng(0.0, 0.1))  # readout time to correct for
 
 
 @dataclass(frozen=True)
@@ -180,20 +187,43 @@ class LogbookConfig:
     reserve_mb: float = field(default=200.0, metadata=rng(0.0))
     prune_oldest: bool = False
     queue_max_records: int = field(default=4096, metadata=rng(16))
+    queue_max_frames: int = field(default=16, metadata=rng(1, 1024))  # frames awaiting crops (memory bound)
 
 
 @dataclass(frozen=True)
 class MavlinkConfig:
     enabled: bool = True
-    # "udp:127.0.0.1:14555" (payload binds, autopilot sends to it) or "serial:/dev/serial0:921600"
-    autopilot: str = "udp:127.0.0.1:14560"
+    # Connection string (aerodisp.mavlink.transport): "udpin:127.0.0.1:14560" (payload binds and waits,
+    # the autopilot or mavlink-router sends there), "udpout:HOST:PORT", "serial:/dev/serial0:921600",
+    # "pty:/dev/pts/N" or "fd:N". The default is where the simulated autopilot's companion link sends.
+    autopilot: str = "udpin:127.0.0.1:14560"
     source_system: int = field(default=1, metadata=rng(1, 255))
     companion_component: int = field(default=191, metadata=rng(1, 255))
     camera_component: int = field(default=100, metadata=rng(1, 255))
-    telemetry_hz: float = field(default=50.0, metadata=rng(1.0, 400.0))
+    telemetry_hz: float = field(default=50.0, metadata=rng(0.0, 400.0))  # ATTITUDE_QUATERNION; 0 = not asked
+    euler_hz: float = field(default=10.0, metadata=rng(0.0, 400.0))  # ATTITUDE (fallback attitude)
+    position_hz: float = field(default=20.0, metadata=rng(0.0, 400.0))  # LOCAL_POSITION_NED
+    global_position_hz: float = field(default=5.0, metadata=rng(0.0, 400.0))  # GLOBAL_POSITION_INT
+    system_time_hz: float = field(default=1.0, metadata=rng(0.0, 50.0))  # SYSTEM_TIME (UTC)
     timesync_hz: float = field(default=5.0, metadata=rng(0.1, 50.0))
     stale_after_s: float = field(default=0.5, metadata=rng(0.01, 10.0))
     link_timeout_s: float = field(default=3.0, metadata=rng(0.5, 60.0))
+    reconnect_max_s: float = field(default=8.0, metadata=rng(0.1, 120.0))  # backoff cap
+
+    def __post_init__(self):
+        from aerodisp.mavlink.transport import parse_endpoint
+
+        try:
+            parse_endpoint(self.autopilot)
+        except ValueError as e:
+            raise ValueError(f"autopilot: {e}") from None
+
+    def streams_hz(self) -> dict[str, float]:
+        """The streams the payload asks the autopilot for (message name -> Hz), only those > 0."""
+        s = {"ATTITUDE_QUATERNION": self.telemetry_hz, "ATTITUDE": self.euler_hz,
+             "LOCAL_POSITION_NED": self.position_hz, "GLOBAL_POSITION_INT": self.global_position_hz,
+             "SYSTEM_TIME": self.system_time_hz}
+        return {k: v for k, v in s.items() if v > 0}
 
 
 @dataclass(frozen=True)
@@ -210,11 +240,12 @@ class DownlinkConfig:
 
 @dataclass(frozen=True)
 class SimAutopilotConfig:
-    # Companion link of the simulated autopilot: "udp:127.0.0.1:14560" (sends there) or "pty"
-    companion: str = "udp:127.0.0.1:14560"
-    gcs: str = "udp:127.0.0.1:14550"
+    # Companion link of the simulated autopilot (connection string as mavlink.autopilot):
+    # "udpout:127.0.0.1:14560" sends to where the payload listens by default, or "pty:/dev/pts/N".
+    companion: str = "udpout:127.0.0.1:14560"
+    gcs: str = "udpout:127.0.0.1:14550"  # from its own port to where ground stations listen
     system_id: int = field(default=1, metadata=rng(1, 255))
-    boot_offset_s: float = field(default=-1234.5, metadata=rng(-1e6, 1e6))
+    boot_age_s: float = field(default=5.0, metadata=rng(0.0, 1e6))  # boot clock at sim start
     drift_ppm: float = field(default=20.0, metadata=rng(-500.0, 500.0))
     link_jitter_ms: float = field(default=1.0, metadata=rng(0.0, 100.0))
     gps_time: bool = True

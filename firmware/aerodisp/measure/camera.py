@@ -74,7 +74,8 @@ class CameraModel:
         """(N,2) distorted pixels -> (N,2) undistorted normalized coordinates (x/z, y/z)."""
         p = np.asarray(px, dtype=np.float64).reshape(-1, 1, 2)
         crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-12)
-        return cv2.undistortPointsIter(p, self.K, self.D, None, None, crit).reshape(-1, 2)
+        # OpenCV 5 folded undistortPointsIter into undistortPoints (criteria argument).
+        return cv2.undistortPoints(p, self.K, self.D, None, None, None, crit).reshape(-1, 2)
 
     def undistort_px(self, px: np.ndarray) -> np.ndarray:
         """(N,2) distorted pixels -> (N,2) ideal pinhole pixels."""

@@ -1,0 +1,188 @@
+"""Board geometry: which blob is which reference dot, the board pose, and ROI points in the board frame.
+
+Conventions: image points here are undistorted normalized coordinates (x/z, y/z, y down); the
+pose (R, t) maps board points to the camera frame, P_cam = R @ P_board + t. The board frame is
+right-handed with z towards the camera, so seen by the camera its (x, y) layout maps to the
+image with a negative determinant (image y points down): the test for a mirrored layout.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from aerodisp.measure.depth import Plane
+
+PERMS = np.array(list(itertools.permutations(range(4))), dtype=np.intp)
+IDENTIFY_TOL = 0.03  # affine-fit residual relative to the layout's spread: perspective stays well below
+
+
+class MirroredLayoutError(ValueError):
+    """The reference dots only match the layout mirrored: targets.toml's board is seen from -z."""
+
+
+@dataclass(slots=True)
+class DotMatch:
+    order: np.ndarray  # order[i] = index of the image point that is board dot i
+    residual: float  # relative affine-fit residual
+    angle_rad: float  # in-image rotation of the board's x axis
+    scale: float  # image units per board mm
+    ambiguous: bool  # another assignment fits almost as well (symmetric layout)
+
+
+def _affine_tables(board_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    b = np.column_stack([board_xy, np.ones(4)])
+    pinv = np.linalg.pinv(b)  # (3, 4): image = b @ (pinv @ image) when affine fits exactly
+    return pinv, np.eye(4) - b @ pinv
+
+
+def identify_dots(img_xy: np.ndarray, board_xy: np.ndarray, prev_angle_rad: float | None = None,
+                  scale_hint: float | None = None) -> DotMatch | None:
+    """Assign 4 of the image points to the board's dots by the layout alone (robust to rotation).
+
+    Every 4-subset and ordering is scored by the residual of an affine fit (the view is close to
+    fronto-parallel); orderings that see the board from -z are kept aside to say "mirrored".
+    A tie between orderings (a symmetric layout) is broken by the previous in-image angle.
+    """
+    img_xy = np.asarray(img_xy, dtype=np.float64)
+    if len(img_xy) < 4:
+        return None
+    pinv, proj = _affine_tables(np.asarray(board_xy, dtype=np.float64))
+    cands: list[tuple[float, np.ndarray, np.ndarray]] = []
+    best_mirror = math.inf
+    for subset in itertools.combinations(range(len(img_xy)), 4):
+        pts = img_xy[list(subset)]
+        x = pts[PERMS]  # (24, 4, 2)
+        spread = float(np.sqrt(((pts - pts.mean(0)) ** 2).sum(1).mean()))
+        if spread <= 0:
+            continue
+        res = np.sqrt((np.einsum("ij,pjk->pik", proj, x) ** 2).sum((1, 2)) / 4) / spread
+        m = np.einsum("ij,pjk->pik", pinv, x)  # (24, 3, 2): image = [bx, by, 1] @ m
+        lin = m[:, :2, :]
+        det = lin[:, 0, 0] * lin[:, 1, 1] - lin[:, 0, 1] * lin[:, 1, 0]
+        scale = np.sqrt(np.abs(det))
+        if scale_hint is not None:
+            bad = np.abs(np.log(scale / scale_hint)) > math.log(1.5)
+            res = np.where(bad, np.inf, res)
+        for p in np.argsort(res)[:6]:
+            if not np.isfinite(res[p]):
+                continue
+            if det[p] < 0:
+                cands.append((float(res[p]), np.array(subset)[PERMS[p]], lin[p]))
+            else:
+                best_mirror = min(best_mirror, float(res[p]))
+    if not cands:
+        if best_mirror < IDENTIFY_TOL:
+            raise MirroredLayoutError("reference dots match targets.toml only mirrored: the camera sees the "
+                                      "board from -z (list the dots so that z = x cross y points to the camera)")
+        return None
+    cands.sort(key=lambda c: c[0])
+    best = cands[0]
+    if best[0] > IDENTIFY_TOL:
+        if best_mirror < IDENTIFY_TOL:
+            raise MirroredLayoutError("reference dots match targets.toml only mirrored: the camera sees the "
+                                      "board from -z (list the dots so that z = x cross y points to the camera)")
+        return None
+    tie_tol = max(2.0 * best[0], 0.3 * IDENTIFY_TOL)
+    ties = [c for c in cands if c[0] <= tie_tol and not np.array_equal(c[1], best[1])]
+    same_set = [c for c in ties if set(c[1].tolist()) == set(best[1].tolist())]
+
+    def angle(lin: np.ndarray) -> float:
+        return math.atan2(lin[0, 1], lin[0, 0])
+
+    chosen = best
+    if same_set and prev_angle_rad is not None:
+        allc = [best, *same_set]
+        chosen = min(allc, key=lambda c: abs(math.remainder(angle(c[2]) - prev_angle_rad, 2 * math.pi)))
+    lin = chosen[2]
+    sc = math.sqrt(abs(lin[0, 0] * lin[1, 1] - lin[0, 1] * lin[1, 0]))
+    return DotMatch(chosen[1], chosen[0], angle(lin), sc, bool(same_set))
+
+
+@dataclass(slots=True)
+class Pose:
+    R: np.ndarray  # board -> camera rotation
+    t: np.ndarray  # board origin in the camera frame, mm
+
+    @property
+    def cam_pos_board_mm(self) -> np.ndarray:
+        return -self.R.T @ self.t
+
+    def to_board(self, p_cam: np.ndarray) -> np.ndarray:
+        return (np.asarray(p_cam) - self.t) @ self.R
+
+    def to_cam(self, p_board: np.ndarray) -> np.ndarray:
+        return np.asarray(p_board) @ self.R.T + self.t
+
+    def ray_at_height(self, xn: float, yn: float, z_board_mm: float) -> np.ndarray | None:
+        """Where the ray through normalized (xn, yn) meets the plane z_board = z_board_mm."""
+        c = self.cam_pos_board_mm
+        d = self.R.T @ np.array([xn, yn, 1.0])
+        if abs(d[2]) < 1e-9:
+            return None
+        s = (z_board_mm - c[2]) / d[2]
+        return c + s * d if s > 0 else None
+
+
+def board_xyz(board_xy: np.ndarray) -> np.ndarray:
+    return np.column_stack([board_xy, np.zeros(len(board_xy))])
+
+
+def pnp_pose(board_xy: np.ndarray, dots_n: np.ndarray, prev: Pose | None = None) -> tuple[Pose, float]:
+    """IPPE on the 4 coplanar dots (normalized coordinates, so K = I); returns (pose, rms residual).
+
+    IPPE gives two solutions that differ in tilt; take the one nearer the previous pose's normal
+    when their residuals are alike (nearly fronto-parallel views make them so).
+    """
+    obj = board_xyz(board_xy)
+    n, rvecs, tvecs, errs = cv2.solvePnPGeneric(obj, dots_n.reshape(-1, 1, 2), np.eye(3), None,
+                                                flags=cv2.SOLVEPNP_IPPE)
+    sols = []
+    for i in range(n):
+        r, _ = cv2.Rodrigues(rvecs[i])
+        sols.append((float(np.asarray(errs).ravel()[i]), Pose(r, tvecs[i].ravel())))
+    sols.sort(key=lambda s: s[0])
+    err, pose = sols[0]
+    if prev is not None and len(sols) > 1 and sols[1][0] < 3 * sols[0][0] + 1e-6:
+        pose = max((s[1] for s in sols), key=lambda p: float(p.R[:, 2] @ prev.R[:, 2]))
+    return pose, err
+
+
+def pose_on_plane(plane: Plane, dots_n: np.ndarray, board_xy: np.ndarray, guide: Pose) -> Pose:
+    """The board pose with its plane taken from the board's depth and its in-plane position and
+    heading from the dots' rays cut with that plane (rigid 2D fit, no scale)."""
+    ez = -plane.n  # board z points towards the camera
+    ex = guide.R[:, 0] - (guide.R[:, 0] @ ez) * ez
+    ex /= np.linalg.norm(ex)
+    ey = np.cross(ez, ex)
+    rays = np.column_stack([dots_n, np.ones(len(dots_n))])
+    q3 = rays * (plane.d_mm / (rays @ plane.n))[:, None]
+    q = np.column_stack([q3 @ ex, q3 @ ey])
+    b = np.asarray(board_xy, dtype=np.float64)
+    qc, bc = q - q.mean(0), b - b.mean(0)
+    phi = math.atan2(float((bc[:, 0] * qc[:, 1] - bc[:, 1] * qc[:, 0]).sum()), float((bc * qc).sum()))
+    c, s = math.cos(phi), math.sin(phi)
+    rot = np.array([[c, -s], [s, c]])
+    off = q.mean(0) - rot @ b.mean(0)
+    ex2 = c * ex + s * ey
+    ey2 = np.cross(ez, ex2)
+    r = np.column_stack([ex2, ey2, ez])
+    t = off[0] * ex + off[1] * ey + float(q3.mean(0) @ ez) * ez
+    return Pose(r, t)
+
+
+def reprojection_rms(pose: Pose, board_xy: np.ndarray, dots_n: np.ndarray) -> float:
+    """RMS distance, in normalized units, between the dots seen and the dots the pose predicts."""
+    pc = pose.to_cam(board_xyz(board_xy))
+    pn = pc[:, :2] / pc[:, 2:3]
+    return float(np.sqrt(((pn - dots_n) ** 2).sum(1).mean()))
+
+
+def project_board(pose: Pose, pts_board: np.ndarray) -> np.ndarray:
+    """Board points -> normalized undistorted coordinates."""
+    pc = pose.to_cam(pts_board)
+    return pc[:, :2] / pc[:, 2:3]

@@ -1,0 +1,373 @@
+"""The measurement pipeline: one Frame in, one messages.Measurement out.
+
+Per frame: the reference dots are measured in small windows at their predicted positions; the
+board pose comes from them (IPPE), with its plane refined by the board's own depth so that the
+ROI's depth and the board's cancel the camera's drift like the report does; each ROI target's
+sub-pixel centre and patch depth give its 3D point, expressed in the board frame, which removes
+the UAV's translation and rotation. Displacement is relative to the first frame in which each
+axis was measured. With `method = "dlt"` the ROI coordinates come from the report's smoothed DLT
+instead (measure/baseline.py), on the same detections.
+
+Pure computation: no I/O, no clocks other than the cost measurement.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from aerodisp.config import ConfigError, MeasureConfig
+from aerodisp.measure.baseline import DltBaseline
+from aerodisp.measure.camera import CameraModel
+from aerodisp.measure.depth import fit_plane_inverse_depth, patch_depth
+from aerodisp.measure.detect import ColourPass, DiscFix, find_blobs, measure_disc
+from aerodisp.measure.geometry import (
+    MirroredLayoutError,
+    Pose,
+    board_xyz,
+    identify_dots,
+    pnp_pose,
+    pose_on_plane,
+    reprojection_rms,
+)
+from aerodisp.measure.targets import TargetsSpec
+from aerodisp.measure.track import Track
+from aerodisp.messages import LOCK_LOST, SEV_INFO, SEV_WARNING, Event, Measurement, TargetSample
+
+ACQUIRE_GATE_DIAM = 3.0  # near_px: the nearest disc within this many diameters is the target
+EXCLUSIVE_FRAC = 0.6  # a fix this close (in diameters) to another target's fix belongs to that one
+
+
+def _quad_order(board_xy: np.ndarray) -> np.ndarray:
+    c = board_xy.mean(0)
+    return np.argsort(np.arctan2(board_xy[:, 1] - c[1], board_xy[:, 0] - c[0]))
+
+
+def board_depth_grid(board_xy: np.ndarray, n_side: int, margin: float = 0.08) -> np.ndarray:
+    """Board-frame points (z = 0) spread over the quadrilateral of the dots, for the depth plane."""
+    q = board_xy[_quad_order(board_xy)]
+    s = np.linspace(margin, 1 - margin, n_side)
+    ss, tt = np.meshgrid(s, s)
+    ss, tt = ss.ravel()[:, None], tt.ravel()[:, None]
+    pts = (1 - ss) * (1 - tt) * q[0] + ss * (1 - tt) * q[1] + ss * tt * q[2] + (1 - ss) * tt * q[3]
+    return board_xyz(pts)
+
+
+class Pipeline:
+    def __init__(self, camera: CameraModel, targets: TargetsSpec, cfg: MeasureConfig):
+        self.cam = camera
+        self.spec = targets
+        self.cfg = cfg
+        self.cp = ColourPass(cfg.hue_red_max_deg, cfg.sat_min, cfg.val_min)
+        self.dot_ids = list(targets.reference_dots)
+        self.board_xy = np.array([targets.reference_dots[i] for i in self.dot_ids], dtype=np.float64)
+        self.dots = [Track(f"dot{i}", targets.dot_diameter_mm) for i in self.dot_ids]
+        self.rois = [Track(r.name, r.diameter_mm) for r in targets.rois]
+        self.patch_mm = [r.patch_mm or cfg.depth_patch_mm for r in targets.rois]
+        self.pose: Pose | None = None
+        self.angle_rad: float | None = None
+        self.board_was_ok = False
+        self.dlt = DltBaseline(self.board_xy, cfg.dlt_eta)
+        self.grid = board_depth_grid(self.board_xy, cfg.board_depth_samples)
+        self.origin: list[list[float | None]] = [[None, None, None] for _ in self.rois]
+        self.origin_dlt: list[float | None] = [None, None, None]  # reference's apparent x, y and board depth
+        self.height_mm: list[float | None] = [None] * len(self.rois)  # last absolute board z per ROI
+        self._norm_map: np.ndarray | None = None
+        self._events: list[Event] = []
+        self.frames = 0
+        self.locked_frames = [0] * len(self.rois)
+
+    # ---- helpers -------------------------------------------------------------------------
+
+    def _normalize(self, px: np.ndarray) -> np.ndarray:
+        return self.cam.normalize(px)
+
+    def _norm_at(self, iu: np.ndarray, iv: np.ndarray) -> np.ndarray:
+        """Undistorted normalized coordinates of integer pixels, from a table built once."""
+        if self._norm_map is None:
+            vv, uu = np.mgrid[0:self.cam.height, 0:self.cam.width]
+            pts = np.column_stack([uu.ravel(), vv.ravel()]).astype(np.float64)
+            self._norm_map = self._normalize(pts).astype(np.float32).reshape(self.cam.height, self.cam.width, 2)
+        return self._norm_map[iv, iu]
+
+    def _px_per_mm(self, z_mm: float) -> float:
+        return self.cam.fx / max(z_mm, 1.0)
+
+    def _project(self, pose: Pose, pts_board: np.ndarray) -> np.ndarray:
+        return self.cam.project(pose.to_cam(np.atleast_2d(pts_board)))
+
+    def _event(self, t_ns: int, sev: int, text: str) -> None:
+        self._events.append(Event(t_ns, sev, "measure", text))
+
+    def events(self) -> list[Event]:
+        """Lock/loss events since the last call."""
+        out, self._events = self._events, []
+        return out
+
+    def _drain_track_events(self, t_ns: int) -> None:
+        for tr in (*self.dots, *self.rois):
+            for sev, text in tr.events:
+                self._event(t_ns, sev, text)
+            tr.events.clear()
+
+    # ---- acquisition ---------------------------------------------------------------------
+
+    def _refine_blobs(self, img: np.ndarray) -> list[DiscFix]:
+        fixes = []
+        for b in find_blobs(img, self.cp):
+            half = int(math.ceil(1.5 * math.sqrt(b.area_px))) + 2
+            f = measure_disc(img, b.u_px, b.v_px, half, self.cp)
+            if f is not None:
+                fixes.append(f)
+        return fixes
+
+    def _acquire_board(self, img: np.ndarray, t_ns: int) -> bool:
+        """Full-frame search: the 4 dots by the board's layout. ROI blobs are kept out first."""
+        fixes = self._refine_blobs(img)
+        if len(fixes) < 4:
+            return False
+        uv = np.array([[f.u_px, f.v_px] for f in fixes])
+        claimed = set()
+        for tr, roi in zip(self.rois, self.spec.rois, strict=True):
+            hint = (tr.u_px, tr.v_px) if tr.u_px is not None else roi.near_px
+            d = np.hypot(uv[:, 0] - hint[0], uv[:, 1] - hint[1])
+            k = int(np.argmin(d))
+            if d[k] < ACQUIRE_GATE_DIAM * 2 * fixes[k].radius_px:
+                claimed.add(k)
+        pool = [i for i in range(len(fixes)) if i not in claimed] if len(fixes) - len(claimed) >= 4 else \
+            list(range(len(fixes)))
+        norm = self._normalize(uv[pool])
+        try:
+            match = identify_dots(norm, self.board_xy, self.angle_rad)
+        except MirroredLayoutError as e:
+            raise ConfigError(f"{self.spec.source or 'targets.toml'}: {e}") from None
+        if match is None:
+            return False
+        for i, tr in enumerate(self.dots):
+            f = fixes[pool[int(match.order[i])]]
+            tr.area_ref_px = None
+            tr.lock = LOCK_LOST
+            tr.accept(f, tr.score(f, self.cfg.area_tol), t_ns)
+        if match.ambiguous:
+            self._event(t_ns, SEV_WARNING, "reference board layout is symmetric: dot identity taken from "
+                                           "the previous orientation")
+        self.angle_rad = match.angle_rad
+        return True
+
+    # ---- per frame -------------------------------------------------------------------------
+
+    def _window_fix(self, tr: Track, img: np.ndarray, pred: tuple[float, float], half: int,
+                    taken: list[tuple[float, float, float]]) -> tuple[DiscFix | None, float]:
+        f = measure_disc(img, pred[0], pred[1], half, self.cp)
+        if f is None:
+            return None, 0.0
+        for u, v, r in taken:  # exclusive: a fix that is another target's disc is not ours
+            if math.hypot(f.u_px - u, f.v_px - v) < EXCLUSIVE_FRAC * 2 * r:
+                return None, 0.0
+        return f, tr.score(f, self.cfg.area_tol)
+
+    def _half(self, tr: Track, diam_px: float) -> int:
+        return int(math.ceil(0.5 * self.cfg.window_scale * diam_px + max(abs(tr.du_px), abs(tr.dv_px)))) + 1
+
+    def _track_dots(self, img: np.ndarray, t_ns: int) -> bool:
+        ok = True
+        taken: list[tuple[float, float, float]] = []
+        for tr in self.dots:
+            pred = tr.predict()
+            if pred is None:
+                ok = False
+                continue
+            f, q = self._window_fix(tr, img, pred, self._half(tr, 2 * (tr.radius_px or 5.0)), taken)
+            if f is not None and q >= self.cfg.min_quality:
+                tr.accept(f, q, t_ns)
+                taken.append((f.u_px, f.v_px, f.radius_px))
+            else:
+                tr.miss(t_ns, self.cfg.coast_s)
+                ok = False
+        return ok
+
+    def _board_plane(self, depth: np.ndarray, pose: Pose):
+        px = self._project(pose, self.grid)
+        iu = np.rint(px[:, 0]).astype(np.intp)
+        iv = np.rint(px[:, 1]).astype(np.intp)
+        inside = (iu >= 0) & (iu < depth.shape[1]) & (iv >= 0) & (iv < depth.shape[0])
+        iu, iv = iu[inside], iv[inside]
+        z = depth[iv, iu].astype(np.float64)
+        good = z > 0
+        n = self._norm_at(iu[good], iv[good]).astype(np.float64)
+        return fit_plane_inverse_depth(n[:, 0], n[:, 1], z[good], min_count=max(12, self.grid.shape[0] // 5))
+
+    def process(self, frame) -> Measurement:
+        t0 = time.perf_counter_ns()
+        img, depth, t_ns = frame.rgb, frame.depth_mm, frame.t_mono_ns
+        self.frames += 1
+        cfg = self.cfg
+        board_ok = self._track_dots(img, t_ns) if self.pose is not None else False
+        if not board_ok:
+            board_ok = self._acquire_board(img, t_ns)
+        pose = None
+        reproj_px = None
+        dots_px = np.array([[tr.u_px, tr.v_px] for tr in self.dots], dtype=np.float64) if board_ok else None
+        if board_ok:
+            dots_n = self._normalize(dots_px)
+            pose, _ = pnp_pose(self.board_xy, dots_n, self.pose)
+            if depth is not None and cfg.board_tilt_from == "depth":
+                plane = self._board_plane(depth, pose)
+                if plane is not None:
+                    pose = pose_on_plane(plane, dots_n, self.board_xy, pose)
+            reproj_px = reprojection_rms(pose, self.board_xy, dots_n) * self.cam.fx
+            self.pose = pose
+            if not self.board_was_ok and self.frames > 1:
+                self._event(t_ns, SEV_INFO, "reference board regained")
+        elif self.board_was_ok:
+            self._event(t_ns, SEV_WARNING, "reference board lost: no displacement until it is regained")
+        self.board_was_ok = board_ok
+
+        samples = self._track_rois(img, t_ns, pose)
+        if board_ok and pose is not None:
+            if cfg.method == "dlt":
+                self._dlt_displacements(samples, depth, pose, dots_px)
+            else:
+                self._pose_displacements(samples, depth, pose)
+        for i, tr in enumerate(self.rois):
+            if tr.lock == "locked":
+                self.locked_frames[i] += 1
+        self._drain_track_events(t_ns)
+        m = Measurement(t_mono_ns=t_ns, seq=frame.seq, targets=samples, board_ok=board_ok,
+                        board_reproj_px=reproj_px,
+                        cam_pos_board_mm=tuple(float(v) for v in pose.cam_pos_board_mm) if pose else None,
+                        method=cfg.method)
+        m.latency_ns = time.perf_counter_ns() - t0
+        return m
+
+    def _track_rois(self, img: np.ndarray, t_ns: int, pose: Pose | None) -> list[TargetSample]:
+        cfg = self.cfg
+        taken = [(tr.u_px, tr.v_px, tr.radius_px or 5.0) for tr in self.dots if tr.lock == "locked"]
+        samples = []
+        first = self.frames == 1
+        scale = None
+        if pose is not None:
+            scale = self._px_per_mm(float(pose.t[2]))
+        for _i, (tr, roi) in enumerate(zip(self.rois, self.spec.rois, strict=True)):
+            diam_px = 2 * tr.radius_px if tr.radius_px else (roi.diameter_mm * scale if scale else 20.0)
+            pred = tr.predict()
+            if pred is not None:
+                half = self._half(tr, diam_px)
+                gate = diam_px  # a locked target moves far less than a diameter per frame
+            else:
+                if tr.board_pt_mm is not None and pose is not None:
+                    p = self._project(pose, tr.board_pt_mm)[0]
+                    pred = (float(p[0]), float(p[1]))
+                elif not tr.ever_locked and (first or pose is None):
+                    pred = roi.near_px
+                elif not tr.ever_locked and pose is not None:
+                    pred = roi.near_px  # never seen: keep looking where the targets file says
+                if pred is None:
+                    tr.miss(t_ns, cfg.coast_s)
+                    samples.append(TargetSample(tr.name, tr.lock))
+                    continue
+                gate = (ACQUIRE_GATE_DIAM if not tr.ever_locked else cfg.reacquire_gate_diam) * diam_px
+                half = int(math.ceil(gate)) + 1
+            f, q = self._window_fix(tr, img, pred, half, taken)
+            if f is not None and math.hypot(f.u_px - pred[0], f.v_px - pred[1]) > gate:
+                f = None
+            if f is not None and q >= cfg.min_quality:
+                tr.accept(f, q, t_ns)
+                taken.append((f.u_px, f.v_px, f.radius_px))
+                samples.append(TargetSample(tr.name, tr.lock, u_px=f.u_px, v_px=f.v_px, quality=q))
+            else:
+                tr.miss(t_ns, cfg.coast_s)
+                samples.append(TargetSample(tr.name, tr.lock))
+        return samples
+
+    def _roi_depth(self, i: int, s: TargetSample, depth: np.ndarray | None, z_guess_mm: float):
+        if depth is None:
+            return None, None
+        half = max(1, int(round(0.5 * self.patch_mm[i] * self._px_per_mm(z_guess_mm))))
+        pd = patch_depth(depth, s.u_px, s.v_px, half, self.cfg.depth_min_valid_frac)
+        return pd.z_mm, pd.valid_frac
+
+    def _set_disp(self, i: int, s: TargetSample, xyz: tuple[float | None, float | None, float | None]) -> None:
+        o = self.origin[i]
+        out = []
+        for k, v in enumerate(xyz):
+            if v is None or not math.isfinite(v):
+                out.append(None)
+                continue
+            if o[k] is None:
+                o[k] = v
+            out.append(v - o[k])
+        s.x_mm, s.y_mm, s.z_mm = out
+
+    def _measured(self) -> list[int]:
+        return [i for i, tr in enumerate(self.rois) if tr.lock == "locked"]
+
+    def _points(self, samples: list[TargetSample], depth: np.ndarray | None, pose: Pose):
+        """Board-frame 3D point of every locked ROI: (index, xyz with None for a missing z, camera depth).
+
+        Also what re-acquisition needs: the last board point and height of each target.
+        """
+        idx = self._measured()
+        if not idx:
+            return []
+        uv = np.array([[samples[i].u_px, samples[i].v_px] for i in idx])
+        norm = self._normalize(uv)
+        out = []
+        for j, i in enumerate(idx):
+            s, tr = samples[i], self.rois[i]
+            xn, yn = float(norm[j, 0]), float(norm[j, 1])
+            z_guess = float(pose.to_cam(tr.board_pt_mm)[2]) if tr.board_pt_mm is not None else float(pose.t[2])
+            z_cam, frac = self._roi_depth(i, s, depth, z_guess)
+            s.depth_valid_frac = frac
+            if z_cam is not None:
+                p_b = pose.to_board(np.array([xn * z_cam, yn * z_cam, z_cam]))
+                self.height_mm[i] = float(p_b[2])
+                xyz = (float(p_b[0]), float(p_b[1]), float(p_b[2]))
+            else:
+                # No depth here: cut the ray with the target's last known height (the board's if never
+                # measured) for x, y; z stays empty.
+                p_b = pose.ray_at_height(xn, yn, self.height_mm[i] if self.height_mm[i] is not None else 0.0)
+                if p_b is None:
+                    continue
+                xyz = (float(p_b[0]), float(p_b[1]), None) if self.height_mm[i] is not None else (None,) * 3
+            tr.board_pt_mm = np.asarray(p_b, dtype=np.float64)
+            out.append((i, xyz, z_cam))
+        return out
+
+    def _pose_displacements(self, samples: list[TargetSample], depth: np.ndarray | None, pose: Pose) -> None:
+        for i, xyz, _ in self._points(samples, depth, pose):
+            self._set_disp(i, samples[i], xyz)
+
+    def _dlt_displacements(self, samples: list[TargetSample], depth: np.ndarray | None, pose: Pose,
+                           dots_px: np.ndarray) -> None:
+        und = self.cam.undistort_px(dots_px)
+        self.dlt.update(und)
+        ref_xy = self.dlt.to_board(und.mean(0, keepdims=True))[0]
+        board_z = None
+        if depth is not None:
+            c = dots_px.mean(0)
+            half = max(1, int(round(0.5 * self.cfg.depth_patch_mm * self._px_per_mm(float(pose.t[2])))))
+            board_z = patch_depth(depth, c[0], c[1], half, self.cfg.depth_min_valid_frac).z_mm
+        pts = self._points(samples, depth, pose)
+        if not pts:
+            return
+        uv = np.array([[samples[i].u_px, samples[i].v_px] for i, _, _ in pts])
+        xy = self.dlt.to_board(self.cam.undistort_px(uv))
+        for j, (i, _, z_cam) in enumerate(pts):
+            # Eq. 1: the ROI's apparent motion plus the UAV's, seen as the reference's apparent motion.
+            x = float(xy[j, 0] - ref_xy[0])
+            y = float(xy[j, 1] - ref_xy[1])
+            z = -(z_cam - board_z) if (z_cam is not None and board_z is not None) else None
+            self._set_disp(i, samples[i], (x, y, z))
+
+    # ---- summary -------------------------------------------------------------------------
+
+    def lock_percent(self) -> dict[str, float]:
+        n = max(self.frames, 1)
+        return {tr.name: 100.0 * k / n for tr, k in zip(self.rois, self.locked_frames, strict=True)}
+
+
+def is_lost(s: TargetSample) -> bool:
+    return s.lock == LOCK_LOST

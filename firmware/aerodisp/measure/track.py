@@ -1,0 +1,84 @@
+"""Per-target lock state: prediction, acceptance of a fix, loss and re-acquisition.
+
+A fix is accepted only if it looks like the disc the track has been following (area within
+`area_tol`, round, away from the image edge); a partly hidden disc is refused rather than let
+its shifted centroid through. After `coast_s` without a fix the target is lost, and the pipeline
+searches for it again only near where the board pose says it must be, so a neighbour never takes
+its place.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from aerodisp.measure.detect import DiscFix
+from aerodisp.messages import LOCK_COASTING, LOCK_LOCKED, LOCK_LOST
+
+MIN_SHAPE = 0.6  # minor/major axis ratio below which a "disc" is a smear or two blobs
+
+
+@dataclass(slots=True)
+class Track:
+    name: str
+    diameter_mm: float
+    lock: str = LOCK_LOST
+    u_px: float | None = None  # last accepted fix (distorted pixels)
+    v_px: float | None = None
+    du_px: float = 0.0  # per-frame motion, for the prediction
+    dv_px: float = 0.0
+    radius_px: float | None = None
+    area_ref_px: float | None = None  # slow average of accepted areas
+    last_fix_ns: int | None = None
+    quality: float = 0.0
+    board_pt_mm: np.ndarray | None = None  # last 3D point in the board frame (re-acquisition)
+    ever_locked: bool = False
+    events: list[tuple[int, str]] = field(default_factory=list)  # (severity, text) not yet drained
+
+    def predict(self) -> tuple[float, float] | None:
+        if self.u_px is None or self.v_px is None or self.lock == LOCK_LOST:
+            return None
+        return self.u_px + self.du_px, self.v_px + self.dv_px
+
+    def score(self, fix: DiscFix, area_tol: float) -> float:
+        """0..1 quality of a fix for this track; 0 when it must be refused."""
+        if fix.touches_edge or fix.shape < MIN_SHAPE:
+            return 0.0
+        area_term = 1.0
+        if self.area_ref_px:
+            ratio = fix.area_px / self.area_ref_px
+            dev = abs(math.log(max(ratio, 1e-6)))
+            if dev > math.log1p(area_tol):
+                return 0.0
+            area_term = 1.0 - dev / math.log1p(area_tol) * 0.5
+        contrast_term = min(fix.contrast / 60.0, 1.0)
+        return float(max(0.0, min(1.0, fix.shape * area_term * (0.5 + 0.5 * contrast_term))))
+
+    def accept(self, fix: DiscFix, quality: float, t_ns: int) -> None:
+        if self.u_px is not None and self.lock != LOCK_LOST and self.last_fix_ns is not None:
+            self.du_px, self.dv_px = fix.u_px - self.u_px, fix.v_px - self.v_px
+        else:
+            self.du_px = self.dv_px = 0.0
+        if self.lock == LOCK_LOST and self.ever_locked:
+            self.events.append((6, f"target {self.name} regained"))
+        self.u_px, self.v_px = fix.u_px, fix.v_px
+        self.radius_px = fix.radius_px
+        a = self.area_ref_px
+        self.area_ref_px = fix.area_px if a is None else 0.9 * a + 0.1 * fix.area_px
+        self.last_fix_ns = t_ns
+        self.quality = quality
+        self.lock = LOCK_LOCKED
+        self.ever_locked = True
+
+    def miss(self, t_ns: int, coast_s: float) -> None:
+        self.quality = 0.0
+        if self.lock == LOCK_LOST:
+            return
+        if self.last_fix_ns is None or (t_ns - self.last_fix_ns) * 1e-9 > coast_s:
+            self.lock = LOCK_LOST
+            self.du_px = self.dv_px = 0.0
+            self.events.append((4, f"target {self.name} lost"))
+        else:
+            self.lock = LOCK_COASTING
