@@ -1,0 +1,332 @@
+"""The payload's link to the autopilot: one port, the companion's own HEARTBEAT, the telemetry
+streams it needs, the time sync, telemetry tagging, and the encoders other components send with.
+
+Threads: an rx thread reads the transport and decodes (errors counted, never raised); a timer
+thread sends HEARTBEAT (1 Hz; ArduPilot routes nothing to a link that has not spoken), TIMESYNC
+requests, stream (re)requests, runs the watchdog and the registered tickers. A link silent for
+`link_timeout_s` is "stale": the port is reopened with exponential backoff (up to
+`reconnect_max_s`) and the streams are asked for again when it talks again. An autopilot reboot
+(the boot clock jumping back) forgets the time sync and asks for every stream again.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from aerodisp import messages
+from aerodisp.config import MavlinkConfig
+from aerodisp.mavlink import mavlink2
+from aerodisp.mavlink.streams import MavParser, RateMeter, StreamRequester
+from aerodisp.mavlink.tagging import Tagger
+from aerodisp.mavlink.timesync import TimeSync
+from aerodisp.mavlink.transport import TransportError, UdpTransport, make_transport
+from aerodisp.timebase import now_ns
+
+SYNC_LOST_AFTER_NS = 5_000_000_000
+RX_POLL_S = 0.05
+TIMER_STEP_S = 0.005
+_TIMED = ("ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT")
+
+
+@dataclass
+class LinkStatus:
+    state: str  # connecting | up | stale | down
+    autopilot_sysid: int | None
+    rx_msgs: int
+    rx_bytes: int
+    rx_errors: int  # bad CRC / truncated + junk runs + unknown message ids
+    tx_msgs: int
+    reconnects: int
+    reboots: int
+    last_heartbeat_age_s: float | None
+    stream_rates_hz: dict[str, float] = field(default_factory=dict)
+    tx_errors: int = 0
+    handler_errors: int = 0
+    connection: str = ""
+    use_message_interval: bool = True
+
+
+class _LinkFile:
+    """What a pymavlink encoder writes to."""
+
+    def __init__(self, link: AutopilotLink):
+        self._link = link
+
+    def write(self, buf: bytes) -> None:
+        self._link._tx(bytes(buf))
+
+
+class _Encoder(mavlink2.MAVLink):
+    """A pymavlink encoder that several threads may send with."""
+
+    def __init__(self, file, src_system: int, src_component: int):
+        super().__init__(file, src_system, src_component)
+        self._send_lock = threading.Lock()
+
+    def send(self, mavmsg, force_mavlink1: bool = False) -> None:
+        with self._send_lock:
+            super().send(mavmsg, force_mavlink1=force_mavlink1)
+
+
+class AutopilotLink:
+    def __init__(self, cfg: MavlinkConfig, on_record: Callable[[Any], None] | None = None):
+        self.cfg = cfg
+        self._on_record = on_record
+        self.transport = make_transport(cfg.autopilot)
+        self.parser = MavParser()
+        self.timesync = TimeSync()
+        self.tagger = Tagger(cfg.stale_after_s)
+        self.rates = RateMeter()
+        self.requester = StreamRequester(cfg.streams_hz())
+        self._lock = threading.Lock()
+        self._encoders: list[_Encoder] = []
+        self._mav = self.encoder(cfg.companion_component)
+        self._handlers: list[Callable[[Any, int], None]] = []
+        self._tickers: list[list] = []  # [fn, period_ns, next_ns]
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self.autopilot_sysid: int | None = None
+        self.autopilot_compid = mavlink2.MAV_COMP_ID_AUTOPILOT1
+        self._state = "connecting"
+        self._last_hb_ns: int | None = None
+        self._last_rx_ns: int | None = None
+        self._reopen_at_ns: int | None = None
+        self._backoff_s = 0.5
+        self._sync_lost_reported = False
+        self.rx_msgs = self.rx_bytes = self.tx_msgs = self.tx_errors = 0
+        self.reconnects = 0
+        self.reboots = 0
+        self.handler_errors = 0
+
+    # ------------------------------------------------------------------ public API
+    def start(self) -> None:
+        self._stop.clear()
+        if not self._open():
+            self._schedule_reopen()
+        for name, fn in (("mav-rx", self._rx_loop), ("mav-timer", self._timer_loop)):
+            t = threading.Thread(target=fn, name=name, daemon=True)
+            t.start()
+            self._threads.append(t)
+
+    def stop(self) -> None:
+        self._stop.set()
+        for t in self._threads:
+            t.join(timeout=2.0)
+        self._threads.clear()
+        self.transport.close()
+
+    def encoder(self, component_id: int) -> mavlink2.MAVLink:
+        src = self.autopilot_sysid if getattr(self, "autopilot_sysid", None) else self.cfg.source_system
+        enc = _Encoder(_LinkFile(self), src, component_id)
+        with self._lock:
+            self._encoders.append(enc)
+        return enc
+
+    def add_handler(self, fn: Callable[[Any, int], None]) -> None:
+        self._handlers.append(fn)
+
+    def add_ticker(self, fn: Callable[[int], None], hz: float) -> None:
+        period = int(1e9 / hz)
+        self._tickers.append([fn, period, now_ns() + period])
+
+    def tag(self, t_mono_ns: int) -> messages.TelemetryTag:
+        return self.tagger.tag(t_mono_ns, self.timesync)
+
+    def status(self) -> LinkStatus:
+        now = now_ns()
+        age = None if self._last_hb_ns is None else (now - self._last_hb_ns) / 1e9
+        return LinkStatus(state=self._state, autopilot_sysid=self.autopilot_sysid, rx_msgs=self.rx_msgs,
+                          rx_bytes=self.rx_bytes, rx_errors=self.parser.errors, tx_msgs=self.tx_msgs,
+                          reconnects=self.reconnects, reboots=self.reboots, last_heartbeat_age_s=age,
+                          stream_rates_hz=self.rates.rates(now), tx_errors=self.tx_errors,
+                          handler_errors=self.handler_errors, connection=str(self.transport.ep),
+                          use_message_interval=self.requester.use_interval)
+
+    @property
+    def local_port(self) -> int:
+        """The bound UDP port (for udpin:HOST:0 in tests)."""
+        return self.transport.local_port if isinstance(self.transport, UdpTransport) else 0
+
+    # ------------------------------------------------------------------ internals
+    def _record(self, rec: Any) -> None:
+        if self._on_record is not None:
+            try:
+                self._on_record(rec)
+            except Exception:  # noqa: BLE001 - a failing consumer must not stop the link
+                self.handler_errors += 1
+
+    def _event(self, severity: int, text: str) -> None:
+        self._record(messages.Event(t_mono_ns=now_ns(), severity=severity, source="mavlink", text=text))
+
+    def _set_state(self, state: str, why: str, severity: int) -> None:
+        if state != self._state:
+            self._state = state
+            self._event(severity, f"autopilot link {state}: {why}")
+
+    def _open(self) -> bool:
+        if self.transport.is_open:
+            return True
+        try:
+            self.transport.open()
+        except TransportError as e:
+            self._set_state("down", str(e), messages.SEV_ERROR)
+            return False
+        return True
+
+    def _tx(self, buf: bytes) -> None:
+        try:
+            ok = self.transport.write(buf)
+        except TransportError:
+            self.tx_errors += 1
+            return
+        if ok:
+            self.tx_msgs += 1
+            self._record(messages.RawMavlink(t_mono_ns=now_ns(), direction="tx", data=buf))
+
+    def _rx_loop(self) -> None:
+        datagrams = isinstance(self.transport, UdpTransport)
+        while not self._stop.is_set():
+            if self._reopen_at_ns is not None and now_ns() >= self._reopen_at_ns:
+                self._reopen()
+            if not self.transport.is_open:
+                self._stop.wait(RX_POLL_S)
+                continue
+            try:
+                data = self.transport.read(RX_POLL_S)
+            except TransportError as e:
+                self.transport.close()
+                self._set_state("down", str(e), messages.SEV_ERROR)
+                self._schedule_reopen()
+                continue
+            if not data:
+                continue
+            t_rx = now_ns()
+            self.rx_bytes += len(data)
+            self._record(messages.RawMavlink(t_mono_ns=t_rx, direction="rx", data=data))
+            msgs = self.parser.feed(data)
+            if datagrams:
+                self.parser.reset()  # a frame never spans datagrams: a partial one is damage
+            for m in msgs:
+                self._dispatch(m, t_rx)
+
+    def _schedule_reopen(self) -> None:
+        if self._reopen_at_ns is None:
+            self._reopen_at_ns = now_ns() + int(self._backoff_s * 1e9)
+            self._backoff_s = min(self._backoff_s * 2, self.cfg.reconnect_max_s)
+
+    def _reopen(self) -> None:
+        self._reopen_at_ns = None
+        self.reconnects += 1
+        try:
+            self.transport.reopen()
+        except TransportError as e:
+            self._set_state("down", str(e), messages.SEV_ERROR)
+            self._schedule_reopen()
+            return
+        self.parser.reset()
+        if self._state == "down":
+            self._set_state("connecting", f"{self.transport.ep} reopened", messages.SEV_NOTICE)
+
+    def _dispatch(self, m, t_rx: int) -> None:
+        self.rx_msgs += 1
+        tp = m.get_type()
+        src_sys, src_comp = m.get_srcSystem(), m.get_srcComponent()
+        from_ap = self.autopilot_sysid is not None and src_sys == self.autopilot_sysid and \
+            src_comp == self.autopilot_compid
+        if tp == "HEARTBEAT" and src_comp == mavlink2.MAV_COMP_ID_AUTOPILOT1 and \
+                m.autopilot != mavlink2.MAV_AUTOPILOT_INVALID and m.type != mavlink2.MAV_TYPE_GCS:
+            self._on_autopilot_heartbeat(src_sys, t_rx)
+            from_ap = True
+        if from_ap:
+            self._last_rx_ns = t_rx
+            if self._state == "stale":
+                self._set_state("up", "autopilot talks again", messages.SEV_NOTICE)
+                self.requester.reset()
+        self.rates.mark(tp, t_rx)
+        if tp == "TIMESYNC":
+            if m.tc1 != 0:
+                s = self.timesync.on_reply(m.ts1, m.tc1, t_rx)
+                if s is not None:
+                    self._sync_lost_reported = False
+                    self._record(s)
+                    if s.reboot:
+                        self._on_reboot("TIMESYNC boot time jumped back")
+        elif from_ap and tp in _TIMED:
+            if self.timesync.check_boot_ms(m.time_boot_ms, t_rx):
+                self._on_reboot(f"{tp} time_boot_ms jumped back")
+            t_msg = self.timesync.to_mono_ns(m.time_boot_ms * 1_000_000)
+            self.tagger.add_message(m, t_msg if t_msg is not None else t_rx)
+        elif from_ap and tp == "SYSTEM_TIME":
+            self.timesync.on_system_time(m.time_unix_usec, m.time_boot_ms, t_rx)
+        elif tp == "COMMAND_ACK" and from_ap:
+            if m.target_component in (0, self.cfg.companion_component):
+                self.requester.on_ack(m.command, m.result)
+        for fn in self._handlers:
+            try:
+                fn(m, t_rx)
+            except Exception:  # noqa: BLE001 - one broken handler must not silence the others
+                self.handler_errors += 1
+
+    def _on_autopilot_heartbeat(self, sysid: int, t_rx: int) -> None:
+        if self.autopilot_sysid != sysid:
+            self.autopilot_sysid = sysid
+            with self._lock:
+                for enc in self._encoders:
+                    enc.srcSystem = sysid
+        self._last_hb_ns = t_rx
+        self._backoff_s = 0.5
+        if self._state in ("connecting", "down"):
+            self._set_state("up", f"autopilot system {sysid} on {self.transport.ep}", messages.SEV_INFO)
+
+    def _on_reboot(self, why: str) -> None:
+        self.reboots += 1
+        self.requester.reset()
+        self.rates.clear()
+        self._event(messages.SEV_WARNING, f"autopilot reboot detected ({why}); streams requested again")
+
+    def _timer_loop(self) -> None:
+        hb_period = 1_000_000_000
+        ts_period = int(1e9 / self.cfg.timesync_hz)
+        t = now_ns()
+        next_hb, next_ts, next_req, next_wd = t, t + ts_period // 2, t, t
+        while not self._stop.is_set():
+            t = now_ns()
+            if t >= next_hb:
+                next_hb += hb_period
+                self._mav.heartbeat_send(mavlink2.MAV_TYPE_ONBOARD_CONTROLLER, mavlink2.MAV_AUTOPILOT_INVALID,
+                                         0, 0, mavlink2.MAV_STATE_ACTIVE)
+            if t >= next_ts:
+                next_ts += ts_period
+                if self.autopilot_sysid is not None:
+                    self._mav.timesync_send(0, self.timesync.request(now_ns()))
+            if t >= next_req:
+                next_req = t + 250_000_000
+                if self.autopilot_sysid is not None and self._state == "up":
+                    self.requester.tick(t, self.rates, self._mav, self.autopilot_sysid, self.autopilot_compid)
+            if t >= next_wd:
+                next_wd = t + 100_000_000
+                self._watchdog(t)
+            for tk in self._tickers:
+                if t >= tk[2]:
+                    tk[2] = max(tk[2] + tk[1], t)
+                    try:
+                        tk[0](t)
+                    except Exception:  # noqa: BLE001
+                        self.handler_errors += 1
+            self._stop.wait(TIMER_STEP_S)
+
+    def _watchdog(self, t: int) -> None:
+        timeout_ns = int(self.cfg.link_timeout_s * 1e9)
+        if self._state == "up" and self._last_rx_ns is not None and t - self._last_rx_ns > timeout_ns:
+            self._set_state("stale", f"nothing from the autopilot for {self.cfg.link_timeout_s:.1f} s",
+                            messages.SEV_WARNING)
+        if self._state == "stale" and self._reopen_at_ns is None and t - (self._last_rx_ns or t) > timeout_ns:
+            # silent port: reopen it (a USB adapter replugged comes back as a new device instance)
+            self._schedule_reopen()
+        last = self.timesync.last_sample_ns
+        if last is not None and t - last > SYNC_LOST_AFTER_NS and not self._sync_lost_reported:
+            self._sync_lost_reported = True
+            self._event(messages.SEV_WARNING, "time sync lost: no TIMESYNC reply for 5 s")

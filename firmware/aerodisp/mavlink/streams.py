@@ -1,0 +1,231 @@
+"""MAVLink helpers shared by the payload link and the simulated autopilot: a tolerant frame parser,
+the telemetry streams and how to ask for them, and a per-message rate meter.
+
+ArduPilot sends nothing but HEARTBEAT on a new link until asked. SET_MESSAGE_INTERVAL is preferred
+(REQUEST_DATA_STREAM rates are saved permanently by Copter and Plane); REQUEST_DATA_STREAM is the
+fallback for an autopilot that answers UNSUPPORTED or never answers.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+from dataclasses import dataclass
+
+from aerodisp.mavlink import mavlink2
+
+# The telemetry the payload uses, and the REQUEST_DATA_STREAM group ArduPilot puts each in.
+STREAM_IDS: dict[str, int] = {
+    "ATTITUDE": mavlink2.MAVLINK_MSG_ID_ATTITUDE,
+    "ATTITUDE_QUATERNION": mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
+    "LOCAL_POSITION_NED": mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+    "GLOBAL_POSITION_INT": mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+    "SYSTEM_TIME": mavlink2.MAVLINK_MSG_ID_SYSTEM_TIME,
+}
+STREAM_NAMES: dict[int, str] = {v: k for k, v in STREAM_IDS.items()}
+DATA_STREAM_GROUP: dict[str, int] = {
+    "ATTITUDE": mavlink2.MAV_DATA_STREAM_EXTRA1,
+    "ATTITUDE_QUATERNION": mavlink2.MAV_DATA_STREAM_EXTRA1,
+    "LOCAL_POSITION_NED": mavlink2.MAV_DATA_STREAM_POSITION,
+    "GLOBAL_POSITION_INT": mavlink2.MAV_DATA_STREAM_POSITION,
+    "SYSTEM_TIME": mavlink2.MAV_DATA_STREAM_EXTRA3,
+}
+
+_RESYNC_REASONS = ("CRC", "length", "incompat", "unpack", "Unable")
+
+
+class MavParser:
+    """pymavlink decoding that never raises and never loses sync for long.
+
+    pymavlink's robust mode drops a whole declared frame length on a bad CRC, which on a serial
+    line swallows the good frame after a truncated one; here the bytes after the bad frame's first
+    byte are scanned again (as the C library's parser does), and every error is counted."""
+
+    def __init__(self) -> None:
+        self._mav = mavlink2.MAVLink(None)
+        self._mav.robust_parsing = True
+        self.good = 0
+        self.bad_crc = 0  # bad CRC, bad length, bad flags: damaged or truncated frames
+        self.bad_prefix = 0  # runs of bytes that are not a frame start
+        self.unknown = 0  # message ids outside the dialect
+
+    @property
+    def errors(self) -> int:
+        return self.bad_crc + self.bad_prefix + self.unknown
+
+    def reset(self) -> None:
+        """Forget a partial frame (at a datagram boundary: UDP never splits frames)."""
+        m = self._mav
+        if m.buf_len():
+            self.bad_crc += 1
+        m.buf = bytearray()
+        m.buf_index = 0
+        m.expected_length = mavlink2.HEADER_LEN_V1 + 2
+
+    def feed(self, data: bytes) -> list:
+        out: list = []
+        pending = data
+        for _ in range(len(data) + 16):  # bounded: every resync consumes at least one byte
+            try:
+                msgs = self._mav.parse_buffer(pending) or []
+            except Exception:  # noqa: BLE001 - any decoder failure is bad data, never a crash
+                self.bad_crc += 1
+                self.reset()
+                return out
+            pending = b""
+            rescan = None
+            for i, m in enumerate(msgs):
+                tp = m.get_type()
+                if tp == "BAD_DATA":
+                    if m.reason == "Bad prefix":
+                        self.bad_prefix += 1
+                        continue
+                    self.bad_crc += 1
+                    if any(r in m.reason for r in _RESYNC_REASONS) and len(m.data) > 1:
+                        # frames decoded after this one came from bytes it may have swallowed:
+                        # scan them again with everything still buffered
+                        later = b"".join(bytes(x.get_msgbuf()) for x in msgs[i + 1:])
+                        rescan = bytes(m.data[1:]) + later + bytes(self._mav.buf[self._mav.buf_index:])
+                        break
+                elif tp.startswith("UNKNOWN_"):
+                    self.unknown += 1
+                else:
+                    self.good += 1
+                    out.append(m)
+            if rescan is None:
+                return out
+            m_ = self._mav
+            m_.buf = bytearray()
+            m_.buf_index = 0
+            m_.expected_length = mavlink2.HEADER_LEN_V1 + 2
+            pending = rescan
+        return out
+
+
+class RateMeter:
+    """Arrival rate per message name over a sliding window: (n - 1) / span of the arrivals."""
+
+    def __init__(self, window_s: float = 3.0):
+        self.window_ns = int(window_s * 1e9)
+        self._t: dict[str, collections.deque[int]] = {}
+
+    def mark(self, name: str, t_ns: int) -> None:
+        d = self._t.get(name)
+        if d is None:
+            d = self._t[name] = collections.deque()
+        d.append(t_ns)
+        while d and d[0] < t_ns - self.window_ns:
+            d.popleft()
+
+    def rate_hz(self, name: str, now_ns: int) -> float:
+        d = self._t.get(name)
+        if not d or d[-1] < now_ns - self.window_ns:
+            return 0.0
+        times = [t for t in d if t >= now_ns - self.window_ns]
+        if len(times) < 3 or times[-1] - times[0] < 200_000_000:
+            return 0.0  # a burst (e.g. ACKs of a request round) is not a rate
+        return (len(times) - 1) / ((times[-1] - times[0]) / 1e9)
+
+    def rates(self, now_ns: int) -> dict[str, float]:
+        return {k: round(self.rate_hz(k, now_ns), 2) for k in self._t if self.rate_hz(k, now_ns) > 0}
+
+    def clear(self) -> None:
+        self._t.clear()
+
+
+def interval_us(hz: float) -> int:
+    """SET_MESSAGE_INTERVAL param2: interval in us, -1 disables."""
+    return -1 if hz <= 0 else int(round(1e6 / hz))
+
+
+def send_set_message_interval(mav, target_system: int, target_component: int, msg_id: int, hz: float) -> None:
+    mav.command_long_send(target_system, target_component, mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                          float(msg_id), float(interval_us(hz)), 0, 0, 0, 0, 0)
+
+
+def send_request_data_stream(mav, target_system: int, target_component: int, streams_hz: dict[str, float]) -> None:
+    """One REQUEST_DATA_STREAM per group, at the highest rate asked of its members."""
+    groups: dict[int, float] = {}
+    for name, hz in streams_hz.items():
+        g = DATA_STREAM_GROUP[name]
+        groups[g] = max(groups.get(g, 0.0), hz)
+    for g, hz in sorted(groups.items()):
+        mav.request_data_stream_send(target_system, target_component, g, max(1, math.ceil(hz)), 1 if hz > 0 else 0)
+
+
+@dataclass
+class _Want:
+    hz: float
+    requested_ns: int = 0
+    sends: int = 0
+
+
+class StreamRequester:
+    """Asks for exactly the configured streams and keeps asking until they arrive near their rate.
+
+    A stream counts as delivered when its measured rate is >= 70 % of the asked rate. ACKs of
+    SET_MESSAGE_INTERVAL do not say which message they answer, so the measured rate is the truth;
+    the ACK results only decide between SET_MESSAGE_INTERVAL and the REQUEST_DATA_STREAM fallback."""
+
+    RETRY_NS = 1_000_000_000
+    GRACE_NS = 1_500_000_000
+    NO_ACK_ROUNDS = 3
+
+    def __init__(self, streams_hz: dict[str, float]):
+        unknown = [n for n in streams_hz if n not in STREAM_IDS]
+        if unknown:
+            raise ValueError(f"unknown stream(s) {', '.join(unknown)} (known: {', '.join(STREAM_IDS)})")
+        self.streams_hz = {k: v for k, v in streams_hz.items() if v > 0}
+        self._want = {k: _Want(v) for k, v in self.streams_hz.items()}
+        self.use_interval = True
+        self.acks_accepted = 0
+        self.acks_refused = 0
+        self.requests_sent = 0
+        self._rounds_without_ack = 0
+
+    def reset(self) -> None:
+        """After an autopilot reboot or a reconnect: everything must be asked for again."""
+        self._want = {k: _Want(v) for k, v in self.streams_hz.items()}
+        self._rounds_without_ack = 0
+
+    def on_ack(self, command: int, result: int) -> None:
+        if command != mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL:
+            return
+        self._rounds_without_ack = 0
+        if result == mavlink2.MAV_RESULT_ACCEPTED:
+            self.acks_accepted += 1
+        elif result in (mavlink2.MAV_RESULT_UNSUPPORTED, mavlink2.MAV_RESULT_DENIED, mavlink2.MAV_RESULT_FAILED):
+            self.acks_refused += 1
+            if self.acks_accepted == 0:
+                self.use_interval = False
+
+    def due(self, now_ns: int, rates: RateMeter) -> list[str]:
+        """Streams to (re)request now."""
+        out = []
+        for name, w in self._want.items():
+            if rates.rate_hz(name, now_ns) >= 0.7 * w.hz and w.sends:
+                continue
+            if w.sends and now_ns - w.requested_ns < max(self.GRACE_NS, int(3e9 / w.hz)):
+                continue
+            out.append(name)
+        return out
+
+    def tick(self, now_ns: int, rates: RateMeter, mav, target_system: int, target_component: int = 1) -> list[str]:
+        names = self.due(now_ns, rates)
+        if not names:
+            return names
+        if self.use_interval and self.acks_accepted == 0:
+            self._rounds_without_ack += 1
+            if self._rounds_without_ack > self.NO_ACK_ROUNDS:
+                self.use_interval = False
+        if self.use_interval:
+            for n in names:
+                send_set_message_interval(mav, target_system, target_component, STREAM_IDS[n], self._want[n].hz)
+        else:
+            send_request_data_stream(mav, target_system, target_component, {n: self._want[n].hz for n in names})
+        for n in names:
+            self._want[n].requested_ns = now_ns
+            self._want[n].sends += 1
+        self.requests_sent += len(names)
+        return names
+
