@@ -102,8 +102,13 @@ def _params(msg: Any) -> tuple[float, ...]:
     return (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
 
 
-def _int_param(p: tuple[float, ...], i: int, allowed: range | tuple[int, ...], what: str) -> int:
+def _int_param(p: tuple[float, ...], i: int, allowed: range | tuple[int, ...], what: str,
+               unset: int | None = None) -> int:
+    """An integer parameter in `allowed`. NaN is how MAVSDK and others mark a parameter they do not
+    set: it means `unset` for an optional parameter and is malformed for a required one."""
     v = p[i]
+    if math.isnan(v) and unset is not None:
+        return unset
     if not math.isfinite(v) or v != int(v) or int(v) not in allowed:
         span = f"{allowed.start}..{allowed.stop - 1}" if isinstance(allowed, range) else "/".join(map(str, allowed))
         raise _Malformed(f"param{i + 1} ({what}) = {v!r}, expected {span}")
@@ -186,20 +191,19 @@ class CameraComponent:
         """(result, reply-or-None): the reply is sent after the ACK."""
         if command == mav2.MAV_CMD_REQUEST_MESSAGE:
             msg_id = _int_param(p, 0, range(0, 1 << 24), "message id")
-            return self._request(msg_id, p[1])
+            return self._request(msg_id, p)
         if command in _REQUESTS_BY_COMMAND:
             msg_id = _REQUESTS_BY_COMMAND[command]
             if command == mav2.MAV_CMD_REQUEST_STORAGE_INFORMATION:
-                _int_param(p, 0, (0, STORAGE_ID), "storage id")
+                _int_param(p, 0, (0, STORAGE_ID), "storage id", unset=0)
                 if _int_param(p, 1, (0, 1), "request") == 0:
                     return mav2.MAV_RESULT_ACCEPTED, None
-                return self._request(msg_id, 0.0)
-            if _int_param(p, 0, (0, 1), "request") == 0:
+            elif _int_param(p, 0, (0, 1), "request") == 0:
                 return mav2.MAV_RESULT_ACCEPTED, None
-            return self._request(msg_id, 0.0)
+            return self._request(msg_id, (float(msg_id), 0.0))
         if command == mav2.MAV_CMD_VIDEO_START_CAPTURE:
             _int_param(p, 0, (0,), "stream id")
-            status_hz = p[1]
+            status_hz = 0.0 if math.isnan(p[1]) else p[1]
             if not math.isfinite(status_hz) or status_hz < 0:
                 raise _Malformed(f"param2 (status frequency) = {status_hz!r} Hz")
             return self._start(min(status_hz, MAX_STATUS_HZ), t_ns)
@@ -213,28 +217,28 @@ class CameraComponent:
             return mav2.MAV_RESULT_ACCEPTED, self._send_settings
         return mav2.MAV_RESULT_UNSUPPORTED, None
 
-    def _request(self, msg_id: int, index: float):
+    def _request(self, msg_id: int, p: tuple[float, ...]):
         replies = {
             mav2.MAVLINK_MSG_ID_CAMERA_INFORMATION: self._send_information,
             mav2.MAVLINK_MSG_ID_CAMERA_SETTINGS: self._send_settings,
             mav2.MAVLINK_MSG_ID_STORAGE_INFORMATION: self._send_storage,
-            mav2.MAVLINK_MSG_ID_CAMERA_CAPTURE_STATUS: self._send_capture_status,
+            mav2.MAVLINK_MSG_ID_CAMERA_CAPTURE_STATUS: self._reply_capture_status,
             mav2.MAVLINK_MSG_ID_HEARTBEAT: self._send_heartbeat_now,
         }
         reply = replies.get(msg_id)
         if reply is None:
             return mav2.MAV_RESULT_UNSUPPORTED, None
         if msg_id == mav2.MAVLINK_MSG_ID_STORAGE_INFORMATION:
-            _int_param((index,), 0, (0, STORAGE_ID), "storage id")
-        elif not math.isfinite(index):
-            raise _Malformed(f"param2 = {index!r}")
+            _int_param(p, 1, (0, STORAGE_ID), "storage id", unset=0)
+        elif math.isinf(p[1]):
+            raise _Malformed(f"param2 = {p[1]!r}")
         return mav2.MAV_RESULT_ACCEPTED, reply
 
     def _start(self, status_hz: float, t_ns: int):
         st = self._poll(t_ns, announce=False)
         if st.recording:
             self._status_hz = status_hz
-            return mav2.MAV_RESULT_ACCEPTED, self._send_capture_status
+            return mav2.MAV_RESULT_ACCEPTED, self._reply_capture_status
         if not st.ok:
             self.texts.send(SEV_ERROR, f"camera: recording refused: {st.reason or 'storage not ok'}", t_ns)
             return mav2.MAV_RESULT_DENIED, None
@@ -252,7 +256,7 @@ class CameraComponent:
     def _stop(self, t_ns: int):
         st = self._poll(t_ns, announce=False)
         if not st.recording:
-            return mav2.MAV_RESULT_ACCEPTED, self._send_capture_status  # already stopped: idempotent
+            return mav2.MAV_RESULT_ACCEPTED, self._reply_capture_status  # already stopped: idempotent
         ok, why = self._call(self.recording.stop_segment, "MAV_CMD_VIDEO_STOP_CAPTURE")
         if not ok:
             self.texts.send(SEV_ERROR, f"camera: stop failed: {why}", t_ns)
@@ -326,6 +330,11 @@ class CameraComponent:
         self.sender.send(self.mav.storage_information_encode(
             self._boot_ms(t_ns), STORAGE_ID, 1, status, st.total_bytes / MIB, st.used_bytes / MIB,
             self._available_mib(st), 0.0, 0.0, mav2.STORAGE_TYPE_OTHER, b"aerodisp logs", usage))
+
+    def _reply_capture_status(self, t_ns: int) -> None:
+        st = self._poll(t_ns, announce=False)
+        self._was_recording = st.recording  # this reply is the announcement
+        self._send_capture_status(t_ns)
 
     def _send_capture_status(self, t_ns: int) -> None:
         st = self._storage if self._storage is not None else self._poll(t_ns)

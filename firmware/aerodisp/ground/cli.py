@@ -1,0 +1,102 @@
+"""`aerodisp ground`: the operator's terminal view of the downlink.
+
+Listens where ground stations listen (udpin:127.0.0.1:14550 by default; any pymavlink connection
+string works, e.g. a radio's serial port), sends a GCS HEARTBEAT once a second (ArduPilot only
+forwards to links that have spoken) and prints each decoded summary, health line and event.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from typing import Any, TextIO
+
+from aerodisp.messages import Event, Summary
+
+SEVERITY_NAMES = ("EMERG", "ALERT", "CRIT", "ERROR", "WARN", "NOTICE", "INFO", "DEBUG")
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser("ground", help="terminal live view of the payload's summaries, health and events")
+    p.add_argument("--connect", default="udpin:127.0.0.1:14550",
+                   help="pymavlink connection to listen on (default udpin:127.0.0.1:14550)")
+    p.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
+    p.add_argument("--system", type=int, default=255, help="this ground station's MAVLink system id")
+    p.set_defaults(func=run)
+
+
+def _fmt(v: float | None, width: int = 7, prec: int = 2) -> str:
+    return f"{'-':>{width}}" if v is None else f"{v:{width}.{prec}f}"
+
+
+def format_summary(s: Summary) -> str:
+    lines = [f"--- summary t={s.t_mono_ns / 1e9:10.1f} s, window {s.window_s:.0f} s"]
+    h = s.health
+    if h is not None:
+        sync = "-" if h.sync_uncertainty_ns is None else f"{h.sync_uncertainty_ns / 1e3:.0f} us"
+        free = "-" if h.storage_free_bytes is None else f"{h.storage_free_bytes / 2**30:.1f} GiB"
+        lines.append(f"health: fps {h.camera_fps:.1f} frames {h.frames} drops {h.drops} latency {h.latency_ms:.1f} ms "
+                     f"link {h.link_state} (rx errors {h.link_rx_errors}) sync {sync} free {free} "
+                     f"{'REC' if h.recording else 'idle'} locked {h.targets_locked}/{h.targets_total}")
+    lines.append(f"{'target':<12} {'lock':<9} {'x mm':>7} {'y mm':>7} {'z mm':>7} | {'rms x':>7} {'rms y':>7} "
+                 f"{'rms z':>7} | {'f x Hz':>7} {'f y Hz':>7} {'f z Hz':>7}")
+    for t in s.targets:
+        lines.append(f"{t.name:<12} {t.lock:<9} " + " ".join(_fmt(v) for v in t.latest_mm) + " | "
+                     + " ".join(_fmt(v) for v in t.rms_mm) + " | " + " ".join(_fmt(v) for v in t.dominant_hz))
+    return "\n".join(lines)
+
+
+def format_item(item: Any) -> str:
+    from aerodisp.ground.decode import CameraSeen, NamedValue
+
+    if isinstance(item, Summary):
+        return format_summary(item)
+    if isinstance(item, Event):
+        sev = SEVERITY_NAMES[item.severity] if 0 <= item.severity < len(SEVERITY_NAMES) else str(item.severity)
+        return f"[{sev}] {item.source}: {item.text}"
+    if isinstance(item, NamedValue):
+        return f"value {item.source} {item.name} = {item.value:.3f}"
+    if isinstance(item, CameraSeen):
+        return f"camera found: system {item.system_id} component {item.component_id}"
+    return repr(item)
+
+
+def listen(connect: str, duration_s: float | None, out: TextIO, system_id: int = 255) -> int:
+    from aerodisp.ground.decode import GroundDecoder
+    from aerodisp.mavlink import mavutil
+    from aerodisp.timebase import now_ns
+
+    try:
+        conn = mavutil.mavlink_connection(connect, source_system=system_id, source_component=190)
+    except Exception as e:  # pymavlink raises whatever the OS or its URL parser raises
+        print(f"aerodisp ground: cannot open {connect!r}: {e}", file=sys.stderr)
+        return 2
+    dec = GroundDecoder()
+    t_end = None if duration_s is None else time.monotonic() + duration_s
+    t_hb = 0.0
+    try:
+        while t_end is None or time.monotonic() < t_end:
+            if time.monotonic() - t_hb >= 1.0:
+                t_hb = time.monotonic()
+                try:
+                    conn.mav.heartbeat_send(6, 8, 0, 0, 4)  # MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, ACTIVE
+                except OSError:
+                    pass  # udpin: nobody to send to until the first packet arrives
+            msg = conn.recv_match(blocking=True, timeout=0.2)
+            if msg is None:
+                continue
+            for item in dec.feed(msg, now_ns()):
+                print(format_item(item), file=out, flush=True)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        conn.close()
+    if dec.errors:
+        print(f"decode errors: {dict(dec.errors)}", file=out, flush=True)
+    print(f"summaries: {dec.summaries} ({dec.partial_summaries} partial)", file=out, flush=True)
+    return 0
+
+
+def run(args: argparse.Namespace) -> int:
+    return listen(args.connect, args.duration, sys.stdout, args.system)
