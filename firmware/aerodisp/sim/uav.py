@@ -32,6 +32,7 @@ class UavParams:
     board_origin_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     drift_m: float = field(default=0.15, metadata=rng(0.0, 0.5))  # bound per axis
     drift_band_hz: tuple[float, float] = (0.02, 0.25)
+    drift_scale: tuple[float, float, float] = (1.0, 1.0, 1.0)  # per NED axis, times drift_m (e.g. z-only cart)
     wobble_deg: float = field(default=0.5, metadata=rng(0.0, 10.0))  # bound per axis
     wobble_band_hz: tuple[float, float] = (0.1, 1.0)
     yaw_deg: float = field(default=0.0, metadata=rng(-180.0, 180.0))
@@ -84,6 +85,11 @@ class _BandSum:
     def rate(self, t: float) -> np.ndarray:
         return (self.a * 2 * np.pi * self.f * np.cos(2 * np.pi * self.f * t + self.ph)).sum(axis=1)
 
+    def values(self, t: np.ndarray) -> np.ndarray:
+        """value() at many instants: (N,) -> (N, axes)."""
+        t = np.asarray(t, dtype=np.float64)[:, None, None]
+        return (self.a * np.sin(2 * np.pi * self.f * t + self.ph)).sum(axis=2)
+
 
 class UavTrajectory:
     def __init__(self, params: UavParams, seed: int):
@@ -92,11 +98,12 @@ class UavTrajectory:
         self._drift = _BandSum(g, params.drift_m, params.drift_band_hz, params.components, 3)
         self._wobble = _BandSum(g, np.radians(params.wobble_deg), params.wobble_band_hz, params.components, 3)
         self._hover = np.asarray(params.hover_ned_m, dtype=np.float64)
+        self._drift_scale = np.asarray(params.drift_scale, dtype=np.float64)
         self._yaw0 = np.radians(params.yaw_deg)
 
     def state(self, t_s: float) -> UavState:
-        pos = self._hover + self._drift.value(t_s)
-        vel = self._drift.rate(t_s)
+        pos = self._hover + self._drift.value(t_s) * self._drift_scale
+        vel = self._drift.rate(t_s) * self._drift_scale
         eul = self._wobble.value(t_s)
         eul[2] += self._yaw0
         q_xyzw = Rotation.from_euler("ZYX", [eul[2], eul[1], eul[0]]).as_quat()
@@ -111,4 +118,17 @@ class UavTrajectory:
         r_ned_cam = r_ned_body @ mount.R
         r_board_cam = R_NED_BOARD.T @ r_ned_cam
         c_board_mm = R_NED_BOARD.T @ (cam_ned_m - np.asarray(self.p.board_origin_ned_m)) * 1000.0
+        return r_board_cam, c_board_mm
+
+    def camera_poses_board(self, t_s: np.ndarray, mount: MountParams) -> tuple[np.ndarray, np.ndarray]:
+        """camera_pose_board at many instants, vectorized (the renderer needs dozens per frame):
+        (N,) -> (R_board_cam (N,3,3), camera centre in board mm (N,3))."""
+        t = np.atleast_1d(np.asarray(t_s, dtype=np.float64))
+        pos = self._hover + self._drift.values(t) * self._drift_scale
+        eul = self._wobble.values(t)
+        eul[:, 2] += self._yaw0
+        r_ned_body = Rotation.from_euler("ZYX", eul[:, ::-1]).as_matrix()
+        cam_ned_m = pos + r_ned_body @ np.asarray(mount.t_body_cam_m)
+        r_board_cam = R_NED_BOARD.T @ r_ned_body @ mount.R
+        c_board_mm = (cam_ned_m - np.asarray(self.p.board_origin_ned_m)) @ R_NED_BOARD * 1000.0
         return r_board_cam, c_board_mm

@@ -1,0 +1,128 @@
+"""The simulated OAK camera as a FrameSource: renders the scenario at the true pose, frame by frame.
+
+Time: frame k is captured at t_k = k / fps + jitter (seconds since the rig's epoch); its timestamp is
+epoch_ns + t_k on the host monotonic clock, the same epoch the simulated autopilot is given, so
+both see one trajectory. realtime=True paces frames to the wall clock (sleeping; if the consumer
+falls more than two frames behind, frames are dropped as a device queue would); realtime=False
+renders as fast as it can with the same synthetic timestamps. Sequence numbers count captures, so
+dropped frames leave gaps, as depthai's do.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from aerodisp import messages
+from aerodisp.capture.base import CaptureError, Frame
+from aerodisp.sim.render import Renderer
+from aerodisp.sim.scenario import Scenario
+from aerodisp.timebase import NS_PER_S, now_ns
+
+
+class SimSource:
+    def __init__(self, scenario: Scenario, seed: int | None = None, realtime: bool = True,
+                 epoch_ns: int | None = None, duration_s: float | None = None):
+        self.scenario = scenario
+        self.seed = scenario.seed if seed is None else int(seed)
+        self.realtime = realtime
+        self.renderer = Renderer(scenario, self.seed)
+        self.camera = scenario.camera.rgb
+        self.fps = scenario.fps
+        self.duration_s = scenario.duration_s if duration_s is None else float(duration_s)
+        if self.duration_s <= 0:
+            raise CaptureError(f"sim: duration must be > 0 s, got {self.duration_s}")
+        self.epoch_ns = now_ns() if epoch_ns is None else int(epoch_ns)
+        self._closed = False
+        self._stats = {"frames": 0, "dropped": 0, "unpaired": 0, "unreadable": 0}
+
+    @property
+    def stats(self) -> dict[str, int]:
+        return dict(self._stats)
+
+    @property
+    def n_frames(self) -> int:
+        return int(np.floor(self.duration_s * self.fps + 1e-9))
+
+    def close(self) -> None:
+        self._closed = True
+
+    def capture_time_s(self, k: int) -> float:
+        """The true capture instant of frame k (jitter bounded to a quarter period: stamps stay ordered)."""
+        g = self._frame_rng(k)
+        period = 1.0 / self.fps
+        jit = self.scenario.render.jitter_ms * 1e-3 * float(g.standard_normal()) if k > 0 else 0.0
+        return k * period + float(np.clip(jit, -0.25 * period, 0.25 * period))
+
+    def _frame_rng(self, k: int) -> np.random.Generator:
+        return np.random.default_rng(np.random.SeedSequence([self.seed, 0xF4A3E, k]))
+
+    def frames(self) -> Iterator[Frame]:
+        period_ns = NS_PER_S / self.fps
+        for k in range(self.n_frames):
+            if self._closed:
+                return
+            t_s = self.capture_time_s(k)
+            t_ns = self.epoch_ns + int(round(t_s * NS_PER_S))
+            if self.realtime:
+                lag_ns = now_ns() - t_ns
+                if lag_ns > 2 * period_ns:
+                    self._stats["dropped"] += 1
+                    continue
+                if lag_ns < 0:
+                    time.sleep(-lag_ns / NS_PER_S)
+            g = self._frame_rng(k)
+            g.standard_normal()  # the jitter draw, so the streams below do not depend on it
+            if self.scenario.render.drop_prob > 0 and g.random() < self.scenario.render.drop_prob:
+                self._stats["dropped"] += 1
+                continue
+            out = self.renderer.render(t_s, g)
+            truth = self._truth(t_ns, k, out)
+            self._stats["frames"] += 1
+            yield Frame(out.rgb, out.depth_mm, t_ns, k, self.camera,
+                        depth_skew_ns=0 if out.depth_mm is not None else None,
+                        extra={"truth": truth, "t_s": t_s})
+
+    def _truth(self, t_ns: int, k: int, out) -> messages.SimTruth:
+        q = Rotation.from_matrix(out.r_board_cam).as_quat()  # x, y, z, w
+        targets = [messages.TruthTarget(r.name, *(float(v) for v in p))
+                   for r, p in zip(self.scenario.rois, out.targets_mm, strict=True)]
+        return messages.SimTruth(t_ns, k, tuple(float(v) for v in out.cam_pos_board_mm),
+                                 (float(q[3]), float(q[0]), float(q[1]), float(q[2])), targets)
+
+    # -- the targets file for this scenario -----------------------------------------------------
+
+    def first_frame_px(self) -> dict[str, tuple[float, float]]:
+        """Projected centre of every ROI target at frame 0 (distorted pixels)."""
+        r, c = self.renderer.traj.camera_poses_board(np.array([0.0]), self.scenario.mount)
+        pos = self.renderer.target_positions_mm(np.array([0.0]))[:, 0, :] if self.scenario.rois else np.zeros((0, 3))
+        if not len(pos):
+            return {}
+        px = self.camera.project((pos - c[0]) @ r[0])
+        return {roi.name: (float(p[0]), float(p[1])) for roi, p in zip(self.scenario.rois, px, strict=True)}
+
+    def targets_toml_text(self) -> str:
+        return targets_toml_text(self.scenario, self.first_frame_px())
+
+    def targets_spec(self):
+        from aerodisp.measure.targets import parse_targets
+
+        return parse_targets(self.targets_toml_text(), f"<scenario {self.scenario.name}>")
+
+
+def targets_toml_text(scenario: Scenario, near_px: dict[str, tuple[float, float]]) -> str:
+    """targets.toml in the frame-folder shape: [reference] + [[reference.dots]] + [[roi]]."""
+    ref = scenario.reference
+    lines = [f"# targets of scenario {scenario.name}: board frame x = east, y = north, z = x cross y (up,",
+             "# towards the camera); near_px = projected centre in the first frame",
+             "[reference]", f"dot_diameter_mm = {ref.dot_diameter_mm!r}", ""]
+    for d in ref.dots:
+        lines += ["[[reference.dots]]", f"id = {d.id}", f"x_mm = {d.x_mm!r}", f"y_mm = {d.y_mm!r}", ""]
+    for roi in scenario.rois:
+        u, v = near_px.get(roi.name, (float("nan"), float("nan")))
+        lines += ["[[roi]]", f'name = "{roi.name}"', f"diameter_mm = {roi.diameter_mm!r}",
+                  f"near_px = [{u:.2f}, {v:.2f}]", ""]
+    return "\n".join(lines)

@@ -1,0 +1,382 @@
+"""The simulated colour camera: the 3D scene projected through the calibrated lens at the true pose.
+
+What is precomputed (it never changes): the undistorted ray of every pixel centre (so distortion is
+exact and free per frame), the deck texture with the reference board on it, and a bank of sensor
+noise fields. Per frame:
+- the deck (board plane z = 0) is one homography from pixel rays to texture, applied with
+  cv2.perspectiveTransform + cv2.remap (per row band under a rolling shutter);
+- every disc, white patch and occluder is drawn only in its small window: the rays of the window
+  are mapped by the plane's homography to in-plane coordinates (mm) and the coverage comes from
+  the signed distance to the rim in pixels (clip(0.5 - d, 0, 1)), which anti-aliases like area
+  sampling; tilted discs become ellipses and distortion bends them exactly as the lens does;
+- exposure motion blur averages `blur_samples` instants across the exposure; a rolling shutter
+  gives every row its own instant (row time interpolated inside each window);
+- the depth map (global-shutter stereo, at the frame instant) is the plane depth per pixel
+  (ray grid dotted with the plane), then DepthSim adds the stereo noise and holes.
+
+Ground truth is the camera pose and target centres at the frame instant (mid-exposure, middle row).
+The projected centre of a tilted disc is not the centre of its ellipse; for a fronto-parallel disc
+seen without distortion they coincide.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from aerodisp.sim.depthsim import DepthSim
+from aerodisp.sim.motion import TargetMotion
+from aerodisp.sim.scenario import RoiSpec, Scenario
+from aerodisp.sim.uav import UavTrajectory
+
+_NOISE_MARGIN_PX = 32
+_SENSOR_BANK = 3
+_WIN_MARGIN_PX = 3
+
+
+@dataclass(slots=True)
+class RenderOut:
+    rgb: np.ndarray  # HxWx3 uint8 BGR
+    depth_mm: np.ndarray | None  # HxW float32, 0 = no depth
+    r_board_cam: np.ndarray  # true camera attitude at the frame instant
+    cam_pos_board_mm: np.ndarray  # true camera centre
+    targets_mm: np.ndarray  # (N,3) true target centres, board frame, same order as scenario.rois
+
+
+@dataclass(slots=True)
+class _Plane:
+    """A flat object: centre (board mm), basis columns e1, e2, n (board frame), half sizes (mm)."""
+
+    basis: np.ndarray
+    half_mm: tuple[float, float]
+    disc_radius_mm: float  # 0: a plain rectangle
+    disc_bgr: np.ndarray | None
+    rect_bgr: np.ndarray | None  # None: no rectangle drawn (a dot on the board texture)
+
+
+def plane_homographies(r: np.ndarray, c: np.ndarray, p: np.ndarray, basis: np.ndarray) -> np.ndarray:
+    """plane_homography for N poses at once: (N,3,3), (N,3), (N,3) -> (N,3,3)."""
+    e1, e2, n = basis[:, 0], basis[:, 1], basis[:, 2]
+    d = p - c
+    nc, e1c, e2c = r.transpose(0, 2, 1) @ n, r.transpose(0, 2, 1) @ e1, r.transpose(0, 2, 1) @ e2
+    nd, e1d, e2d = d @ n, d @ e1, d @ e2
+    return np.stack([nd[:, None] * e1c - e1d[:, None] * nc, nd[:, None] * e2c - e2d[:, None] * nc, nc], axis=1)
+
+
+def tilt_basis(tilt_deg: tuple[float, float]) -> np.ndarray:
+    """Plane basis (columns e1, e2, n) rotated about board x then board y."""
+    return Rotation.from_euler("xy", tilt_deg, degrees=True).as_matrix()
+
+
+def plane_homography(r_board_cam: np.ndarray, c_mm: np.ndarray, centre_mm: np.ndarray,
+                     basis: np.ndarray) -> np.ndarray:
+    """3x3 H: camera ray (x/z, y/z, 1) -> (a w, b w, w), (a, b) in-plane mm from the centre; depth = (n.d)/w."""
+    e1, e2, n = basis[:, 0], basis[:, 1], basis[:, 2]
+    d = centre_mm - c_mm
+    nc, e1c, e2c = r_board_cam.T @ n, r_board_cam.T @ e1, r_board_cam.T @ e2
+    nd = n @ d
+    return np.stack([nd * e1c - (e1 @ d) * nc, nd * e2c - (e2 @ d) * nc, nc])
+
+
+class Renderer:
+    def __init__(self, scenario: Scenario, seed: int | None = None):
+        self.sc = scenario
+        self.seed = scenario.seed if seed is None else seed
+        prof = scenario.camera
+        self.cam = prof.rgb
+        self.h, self.w = self.cam.height, self.cam.width
+        rp = scenario.render
+        ss = np.random.SeedSequence([self.seed, 0xA3D15])
+        s_motion, s_tex, s_noise, s_depth = ss.spawn(4)
+        self.traj = UavTrajectory(scenario.uav, self.seed)
+        self.motions = [TargetMotion(r.sine, r.decay, r.noise, c) for r, c in
+                        zip(scenario.rois, s_motion.spawn(len(scenario.rois)), strict=True)]
+        self.exposure_s = (rp.exposure_s or prof.exposure_s) if rp.motion_blur else 0.0
+        self.readout_s = prof.readout_s if rp.rolling_shutter else 0.0
+        n_blur = rp.blur_samples if self.exposure_s > 0.0 else 1
+        self.blur_offsets_s = self.exposure_s * ((np.arange(n_blur) + 0.5) / n_blur - 0.5)
+        self.illum_dn = 255.0 * rp.illumination
+        uu, vv = np.meshgrid(np.arange(self.w, dtype=np.float64), np.arange(self.h, dtype=np.float64))
+        rays = self.cam.normalize(np.column_stack([uu.ravel(), vv.ravel()])).astype(np.float32)
+        self.rays = rays.reshape(self.h, self.w, 2)
+        self.rx = np.ascontiguousarray(self.rays[..., 0])
+        self.ry = np.ascontiguousarray(self.rays[..., 1])
+        self._make_texture(np.random.default_rng(s_tex))
+        g = np.random.default_rng(s_noise)
+        self.noise_bank = [g.standard_normal((self.h + _NOISE_MARGIN_PX, self.w + _NOISE_MARGIN_PX, 3),
+                                             dtype=np.float32) for _ in range(_SENSOR_BANK)]
+        lvl = np.arange(256, dtype=np.float64)
+        self.sigma_lut = np.sqrt(rp.read_noise_dn**2 + rp.shot_noise_dn2_per_dn * lvl).astype(np.float32)
+        self.depth = DepthSim(prof.depth, self.cam, s_depth, rp.projector, rp.noise_bank) if rp.depth else None
+        self._make_objects()
+
+    # -- precomputation -----------------------------------------------------------------------
+
+    def _footprint_mm(self) -> tuple[float, float, float]:
+        """Deck region any frame can see: (half extent, centre x, centre y) in board mm, and the GSD."""
+        u = self.sc.uav
+        scale = np.asarray(u.drift_scale)
+        drift_mm = u.drift_m * 1000.0 * np.abs(scale)
+        origin = np.asarray(u.board_origin_ned_m)
+        cam_ned = np.asarray(u.hover_ned_m) - origin
+        height_mm = -cam_ned[2] * 1000.0 + drift_mm[2] + 200.0
+        half_view = height_mm * max(self.w / self.cam.fx, self.h / self.cam.fy) * 0.5 * 1.5
+        half = half_view + float(drift_mm[:2].max()) + 300.0
+        return half, cam_ned[1] * 1000.0, cam_ned[0] * 1000.0  # board x = east, y = north
+
+    def _make_texture(self, g: np.random.Generator) -> None:
+        rp = self.sc.render
+        half, cx, cy = self._footprint_mm()
+        u = self.sc.uav
+        h_min_mm = max(100.0, (-(u.hover_ned_m[2] - u.board_origin_ned_m[2]) - u.drift_m) * 1000.0 - 100.0)
+        texel = rp.texture_mm_per_px or max(0.6 * h_min_mm / self.cam.fx, 2.0 * half / 3072.0)
+        n = int(np.ceil(2.0 * half / texel))
+        self.tex_mm_per_px = texel
+        self.tex_origin_mm = (cx - half, cy - half)
+        # Deck: smooth multi-scale texture (concrete-like), slightly warm grey.
+        f = np.zeros((n, n), np.float32)
+        for scale_mm, w in ((40.0, 0.6), (8.0, 0.3), (2.0, 0.1)):
+            s = max(0.5, scale_mm / texel)
+            small = max(4, int(n / s))
+            base = g.standard_normal((small, small)).astype(np.float32)
+            f += w * cv2.resize(base, (n, n), interpolation=cv2.INTER_CUBIC)
+        f /= max(1e-6, float(f.std()))
+        refl = np.clip(rp.ground_reflectance * (1.0 + rp.ground_texture * f), 0.0, 1.0)
+        tint = np.array([0.95, 1.0, 1.04], np.float32)
+        tex = refl[..., None] * tint * self.illum_dn
+        # The reference board (white) lies in the deck plane; its dots are drawn analytically per frame.
+        ref = self.sc.reference
+        bx, by = ref.center_mm
+        bw, bh = ref.board_size_mm
+        x0, y0 = self.tex_origin_mm
+        c0, c1 = (bx - bw / 2 - x0) / texel, (bx + bw / 2 - x0) / texel
+        r0, r1 = (by - bh / 2 - y0) / texel, (by + bh / 2 - y0) / texel
+        cols, rows = np.arange(n) + 0.5, np.arange(n) + 0.5
+        wx = np.clip(np.minimum(cols - c0, c1 - cols) + 0.5, 0, 1)
+        wy = np.clip(np.minimum(rows - r0, r1 - rows) + 0.5, 0, 1)
+        wb = (wy[:, None] * wx[None, :]).astype(np.float32)[..., None]
+        tex = tex * (1 - wb) + wb * rp.patch_reflectance * self.illum_dn
+        self.texture = np.clip(tex, 0, 255).astype(np.uint8)
+        self.tex_T = np.array([[1 / texel, 0, -x0 / texel], [0, 1 / texel, -y0 / texel], [0, 0, 1.0]])
+        self.deck_bgr = (rp.ground_reflectance * tint * self.illum_dn).astype(np.float32)
+
+    def _make_objects(self) -> None:
+        rp = self.sc.render
+        red = np.asarray(rp.red_bgr, np.float32) * self.illum_dn
+        white = np.full(3, rp.patch_reflectance * self.illum_dn, np.float32)
+        flat = np.eye(3)
+        r_dot = self.sc.reference.dot_diameter_mm / 2.0
+        self.dots = [(np.array([d.x_mm, d.y_mm, 0.0]), _Plane(flat, (r_dot, r_dot), r_dot, red, None))
+                     for d in self.sc.reference.dots]
+        self.roi_planes = []
+        for r in self.sc.rois:
+            pw, ph = r.patch_size_mm
+            self.roi_planes.append(_Plane(tilt_basis(r.tilt_deg), (pw / 2, ph / 2), r.diameter_mm / 2, red, white))
+        self.occluders = []
+        for oc in self.sc.occlusions:
+            roi = self._roi(oc.target)
+            side = oc.size_mm or (max(roi.patch_size_mm) + 40.0)
+            centre = np.asarray(roi.rest_mm) + np.array([0.0, 0.0, oc.height_mm])
+            bgr = np.full(3, oc.reflectance * self.illum_dn, np.float32)
+            self.occluders.append((oc, centre, _Plane(flat, (side / 2, side / 2), 0.0, None, bgr)))
+
+    def _roi(self, name: str) -> RoiSpec:
+        return next(r for r in self.sc.rois if r.name == name)
+
+    # -- per-frame ------------------------------------------------------------------------------
+
+    def row_time_offset_s(self, v: np.ndarray | float) -> np.ndarray | float:
+        """Rolling shutter: the instant of row v minus the frame instant (the middle row's)."""
+        return self.readout_s * (np.asarray(v, dtype=np.float64) - (self.h - 1) / 2.0) / self.h
+
+    def target_positions_mm(self, t_s: np.ndarray | float) -> np.ndarray:
+        """(len(rois), ..., 3) true centres at t_s."""
+        if not self.sc.rois:
+            return np.zeros((0, 3))
+        return np.stack([np.asarray(r.rest_mm) + m.displacement_mm(t_s)
+                         for r, m in zip(self.sc.rois, self.motions, strict=True)])
+
+    def brightness_gain(self, t_s: float) -> float:
+        """Falling (or rising) brightness: 1 before the ramp, brightness_end after it, linear between."""
+        rp = self.sc.render
+        if t_s < rp.ramp_start_s:
+            return 1.0
+        if t_s >= rp.ramp_end_s:
+            return rp.brightness_end
+        return 1.0 + (rp.brightness_end - 1.0) * (t_s - rp.ramp_start_s) / (rp.ramp_end_s - rp.ramp_start_s)
+
+    def _pose_grid(self, t_s: float) -> None:
+        span = self.readout_s / 2 + self.exposure_s / 2
+        k = 9 if span > 0 else 1
+        self._tg = np.linspace(t_s - span, t_s + span, k) if k > 1 else np.array([t_s])
+        self._Rg, self._cg = self.traj.camera_poses_board(self._tg, self.sc.mount)
+
+    def _poses(self, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Poses at instants inside the frame span, linearly interpolated on the grid (sub-micron here)."""
+        ts = np.atleast_1d(ts)
+        if len(self._tg) == 1:
+            return np.repeat(self._Rg, len(ts), 0), np.repeat(self._cg, len(ts), 0)
+        x = np.clip((ts - self._tg[0]) / (self._tg[1] - self._tg[0]), 0, len(self._tg) - 1 - 1e-9)
+        i = np.floor(x).astype(int)
+        f = (x - i)[:, None]
+        c = self._cg[i] * (1 - f) + self._cg[i + 1] * f
+        r = self._Rg[i] * (1 - f[:, :, None]) + self._Rg[i + 1] * f[:, :, None]
+        return r, c
+
+    def render(self, t_s: float, g: np.random.Generator, want_depth: bool = True) -> RenderOut:
+        self._pose_grid(t_s)
+        r_mid, c_mid = self._poses(np.array([t_s]))
+        r_mid, c_mid = r_mid[0], c_mid[0]
+        img = self._deck(t_s).astype(np.float32)
+        depth_true = self._deck_depth(r_mid, c_mid) if (self.depth is not None and want_depth) else None
+        invalid = np.zeros((self.h, self.w), bool) if depth_true is not None else None
+        for centre, plane in self.dots:
+            self._draw(img, depth_true, invalid, t_s, lambda ts, c=centre: np.broadcast_to(c, (len(ts), 3)), plane)
+        for i, plane in enumerate(self.roi_planes):
+            self._draw(img, depth_true, invalid, t_s, lambda ts, i=i: self._roi_pos(i, ts), plane,
+                       shadows=self.sc.render.depth_shadows)
+        for oc, centre, plane in self.occluders:
+            if oc.active(t_s):
+                self._draw(img, depth_true, invalid, t_s, lambda ts, c=centre: np.broadcast_to(c, (len(ts), 3)),
+                           plane)
+        targets = self.target_positions_mm(np.array([t_s]))[:, 0, :] if self.sc.rois else np.zeros((0, 3))
+        if depth_true is not None:
+            for hole in self.sc.depth_holes:
+                if hole.active(t_s):
+                    self._hole(invalid, hole, targets, r_mid, c_mid)
+        rgb = self._expose(img, t_s, g)
+        depth = self.depth.apply(depth_true, g, invalid) if depth_true is not None else None
+        return RenderOut(rgb, depth, r_mid, c_mid, targets)
+
+    def _roi_pos(self, i: int, ts: np.ndarray) -> np.ndarray:
+        return np.asarray(self.sc.rois[i].rest_mm) + self.motions[i].displacement_mm(ts)
+
+    def _deck(self, t_s: float) -> np.ndarray:
+        bands = 8 if self.readout_s > 0 else 1
+        edges = np.linspace(0, self.h, bands + 1).astype(int)
+        mid_rows = (edges[:-1] + edges[1:] - 1) / 2.0
+        rs, cs = self._poses(t_s + self.row_time_offset_s(mid_rows))
+        maps = np.empty((self.h, self.w, 2), np.float32)
+        for k in range(bands):
+            r, c = rs[k], cs[k]
+            m = np.stack([c[0] * r[2] - c[2] * r[0], c[1] * r[2] - c[2] * r[1], r[2]])
+            sl = slice(edges[k], edges[k + 1])
+            maps[sl] = cv2.perspectiveTransform(self.rays[sl], self.tex_T @ m)
+        return cv2.remap(self.texture, maps, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                         borderValue=tuple(float(v) for v in self.deck_bgr))
+
+    def _deck_depth(self, r: np.ndarray, c: np.ndarray) -> np.ndarray:
+        w = cv2.addWeighted(self.rx, float(r[2, 0]), self.ry, float(r[2, 1]), float(r[2, 2]))
+        with np.errstate(divide="ignore"):
+            z = np.float32(-c[2]) / w
+        z[w >= 0] = np.inf  # rays that never meet the deck
+        return z
+
+    def _window(self, corners_sets: list[np.ndarray], pad: int = 0) -> tuple[int, int, int, int] | None:
+        px = np.concatenate([self.cam.project(c) for c in corners_sets])
+        if not np.all(np.isfinite(px)):
+            return None
+        u0 = int(np.floor(px[:, 0].min())) - _WIN_MARGIN_PX - pad
+        u1 = int(np.ceil(px[:, 0].max())) + _WIN_MARGIN_PX + 1
+        v0 = int(np.floor(px[:, 1].min())) - _WIN_MARGIN_PX
+        v1 = int(np.ceil(px[:, 1].max())) + _WIN_MARGIN_PX + 1
+        u0, v0, u1, v1 = max(0, u0), max(0, v0), min(self.w, u1), min(self.h, v1)
+        if u1 - u0 < 3 or v1 - v0 < 3:
+            return None
+        return u0, v0, u1, v1
+
+    def _draw(self, img, depth_true, invalid, t_s, pos_fn, plane: _Plane, shadows: bool = False) -> None:
+        e = self.blur_offsets_s
+        ends = np.array([t_s + e[0] + self.row_time_offset_s(0), t_s + e[-1] + self.row_time_offset_s(self.h - 1)])
+        r_e, c_e = self._poses(ends)
+        p_e = pos_fn(ends)
+        hx, hy = plane.half_mm
+        corners = np.array([[-hx, -hy, 0], [hx, -hy, 0], [hx, hy, 0], [-hx, hy, 0]]) @ plane.basis.T
+        sets = [np.einsum("ij,ik->jk", r_e[k], (p_e[k] + corners - c_e[k]).T).T for k in range(2)]
+        if min(float(s_[:, 2].min()) for s_ in sets) <= 1.0:
+            return
+        pad = 12 if shadows and depth_true is not None else 0
+        win = self._window(sets, pad)
+        if win is None:
+            return
+        u0, v0, u1, v1 = win
+        rx, ry = self.rx[v0:v1, u0:u1], self.ry[v0:v1, u0:u1]
+        rs = self.readout_s > 0 and v1 - 1 > v0
+        # All instants of this object in one batch: blur samples x (top row, bottom row), then the
+        # frame instant (for depth and the anti-aliasing scale).
+        if rs:
+            ts = (t_s + e[:, None] + self.row_time_offset_s(np.array([v0, v1 - 1]))[None, :]).ravel()
+        else:
+            ts = t_s + e
+        ts = np.append(ts, t_s)
+        rr, cc = self._poses(ts)
+        hs = plane_homographies(rr, cc, pos_fn(ts), plane.basis)[:, :, :, None, None]
+        w = hs[:, 2, 0] * rx + hs[:, 2, 1] * ry + hs[:, 2, 2]
+        inv = 1.0 / np.where(np.abs(w) > 1e-12, w, 1e-12)
+        a = (hs[:, 0, 0] * rx + hs[:, 0, 1] * ry + hs[:, 0, 2]) * inv
+        b = (hs[:, 1, 0] * rx + hs[:, 1, 1] * ry + hs[:, 1, 2]) * inv
+        a_mid, b_mid = a[-1], b[-1]
+        a, b = a[:-1], b[:-1]
+        if rs:
+            alpha = (np.arange(v1 - v0, dtype=np.float64) / (v1 - 1 - v0))[:, None]
+            a = a[0::2] + alpha * (a[1::2] - a[0::2])
+            b = b[0::2] + alpha * (b[1::2] - b[0::2])
+        view = img[v0:v1, u0:u1]
+        if plane.rect_bgr is not None:
+            ga, gb = _grad_mag(a_mid), _grad_mag(b_mid)
+            d = np.maximum((np.abs(a) - hx) / ga, (np.abs(b) - hy) / gb)
+            cov = np.clip(0.5 - d, 0.0, 1.0).mean(axis=0).astype(np.float32)
+            view += cov[..., None] * (plane.rect_bgr - view)
+        if plane.disc_radius_mm > 0:
+            gr = _grad_mag(np.hypot(a_mid, b_mid))
+            d = (np.hypot(a, b) - plane.disc_radius_mm) / gr
+            cov = np.clip(0.5 - d, 0.0, 1.0).mean(axis=0).astype(np.float32)
+            view += cov[..., None] * (plane.disc_bgr - view)
+        if depth_true is not None and plane.rect_bgr is not None:
+            nd = float(plane.basis[:, 2] @ (pos_fn(np.array([t_s]))[0] - cc[-1]))
+            z_obj = nd * inv[-1]
+            inside = (np.abs(a_mid) <= hx) & (np.abs(b_mid) <= hy) & (z_obj > 0)
+            dz = depth_true[v0:v1, u0:u1]
+            z_obj = np.where(inside, z_obj, np.inf).astype(np.float32)
+            near = inside & (z_obj < dz)
+            if shadows and near.any() and (~inside).any():
+                z_far = float(np.median(dz[~inside]))
+                z_near = float(np.median(z_obj[near]))
+                s_px = int(round(self.depth.shadow_px(z_near, z_far))) if np.isfinite(z_far) else 0
+                if 0 < s_px < near.shape[1]:
+                    shifted = np.zeros_like(near)
+                    shifted[:, :-s_px] = near[:, s_px:]
+                    invalid[v0:v1, u0:u1] |= shifted & ~near
+            np.minimum(dz, z_obj, out=dz)
+
+    def _hole(self, invalid, hole, targets_mm, r, c) -> None:
+        i = [x.name for x in self.sc.rois].index(hole.target)
+        plane = self.roi_planes[i]
+        half = (hole.size_mm / 2, hole.size_mm / 2) if hole.size_mm else plane.half_mm
+        corners = np.array([[-half[0], -half[1], 0], [half[0], -half[1], 0], [half[0], half[1], 0],
+                            [-half[0], half[1], 0]]) @ plane.basis.T + targets_mm[i]
+        win = self._window([(corners - c) @ r])
+        if win is None:
+            return
+        u0, v0, u1, v1 = win
+        a, b = self._ab(self.rx[v0:v1, u0:u1], self.ry[v0:v1, u0:u1], r, c, targets_mm[i], plane.basis)
+        invalid[v0:v1, u0:u1] |= (np.abs(a) <= half[0]) & (np.abs(b) <= half[1])
+
+    def _expose(self, img: np.ndarray, t_s: float, g: np.random.Generator) -> np.ndarray:
+        gain = self.brightness_gain(t_s)
+        if gain != 1.0:
+            img *= np.float32(gain)
+        sigma = cv2.LUT(cv2.convertScaleAbs(img), self.sigma_lut)  # saturates like the sensor
+        k = int(g.integers(len(self.noise_bank)))
+        oy, ox = (int(v) for v in g.integers(0, _NOISE_MARGIN_PX + 1, 2))
+        cv2.accumulateProduct(self.noise_bank[k][oy:oy + self.h, ox:ox + self.w], sigma, img)
+        cv2.max(img, 0.0, dst=img)
+        return cv2.convertScaleAbs(img)
+
+
+def _grad_mag(x: np.ndarray) -> np.ndarray:
+    gy, gx = np.gradient(x)
+    return np.maximum(np.hypot(gx, gy), 1e-6).astype(np.float32)
