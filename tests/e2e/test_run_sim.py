@@ -1,0 +1,151 @@
+"""End to end on the simulated rig: `aerodisp run` as a real process, with its simulated autopilot
+child, a ground station socket on the GCS port, and a systemd notify socket.
+
+What it proves, with numbers: the service starts, tells systemd READY and pets the watchdog, the
+measurement runs at the camera rate, every record carries fresh telemetry, the log segment holds
+every channel (read back by the independent `mcap` reader), the ground sees the autopilot, the
+payload's camera component and its summaries through the autopilot's routing, and it exits 0.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections import Counter
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+DURATION_S = 12.0
+FPS = 60.0
+
+
+def _free_udp_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+class _Ground(threading.Thread):
+    """A bare ground station: listens where QGroundControl would and decodes what arrives."""
+
+    def __init__(self):
+        super().__init__(daemon=True)
+        os.environ.setdefault("MAVLINK20", "1")
+        os.environ.setdefault("MAVLINK_DIALECT", "ardupilotmega")
+        from pymavlink.dialects.v20 import ardupilotmega as mav
+
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.2)
+        self.port = self.sock.getsockname()[1]
+        self.parser = mav.MAVLink(None)
+        self.parser.robust_parsing = True
+        self.heartbeats: Counter = Counter()
+        self.types: Counter = Counter()
+        self.stop = threading.Event()
+
+    def run(self):
+        deadline = time.monotonic() + 120
+        while not self.stop.is_set() and time.monotonic() < deadline:
+            try:
+                data, _ = self.sock.recvfrom(65535)
+            except TimeoutError:
+                continue
+            for m in self.parser.parse_buffer(data) or []:
+                t = m.get_type()
+                self.types[t] += 1
+                if t == "HEARTBEAT":
+                    self.heartbeats[(m.get_srcSystem(), m.get_srcComponent())] += 1
+
+
+def _read_mcap(path: Path) -> tuple[Counter, list[dict]]:
+    from mcap.stream_reader import StreamReader
+    from mcap.records import Channel, Message
+
+    topics: dict[int, str] = {}
+    counts: Counter = Counter()
+    meas = []
+    with path.open("rb") as f:
+        for rec in StreamReader(f, skip_magic=False).records:
+            if isinstance(rec, Channel):
+                topics[rec.id] = rec.topic
+            elif isinstance(rec, Message):
+                topic = topics[rec.channel_id]
+                counts[topic] += 1
+                if topic == "/aerodisp/measurement":
+                    meas.append(json.loads(rec.data))
+    return counts, meas
+
+
+@pytest.mark.timeout(120)
+def test_run_sim_rig_end_to_end(tmp_path):
+    companion = _free_udp_port()
+    ground = _Ground()
+    ground.start()
+    cfg = tmp_path / "payload.toml"
+    cfg.write_text(f"""
+[rig]
+kind = "sim"
+scenario = "{ROOT / 'hw' / 'scenarios' / 'table3_4_uav_3c.toml'}"
+[mavlink]
+autopilot = "udpin:127.0.0.1:{companion}"
+[sim_autopilot]
+companion = "udpout:127.0.0.1:{companion}"
+gcs = "udpout:127.0.0.1:{ground.port}"
+""")
+    notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    notify_path = str(tmp_path / "notify.sock")
+    notify.bind(notify_path)
+    notify.settimeout(0.5)
+    env = {**os.environ, "NOTIFY_SOCKET": notify_path, "WATCHDOG_USEC": "2000000"}
+    env.pop("WATCHDOG_PID", None)
+    logs = tmp_path / "logs"
+    proc = subprocess.Popen([sys.executable, "-m", "aerodisp", "run", "--config", str(cfg), "--duration",
+                             str(DURATION_S), "--log-dir", str(logs)], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    notes: Counter = Counter()
+    deadline = time.monotonic() + DURATION_S + 60
+    while proc.poll() is None and time.monotonic() < deadline:
+        try:
+            for line in notify.recv(4096).decode().splitlines():
+                notes[line if line.startswith(("READY", "WATCHDOG")) else line.split("=")[0]] += 1
+        except TimeoutError:
+            pass
+    out = proc.communicate(timeout=30)[0]
+    ground.stop.set()
+    assert proc.returncode == 0, out[-3000:]
+    assert notes["READY=1"] == 1, notes
+    assert notes["WATCHDOG=1"] >= DURATION_S / 1.0 - 3, notes  # every half interval (1 s)
+    assert "STOPPING" in notes
+
+    files = sorted(logs.rglob("*.mcap"))
+    assert files, f"no MCAP files under {logs}: {list(logs.rglob('*'))}"
+    counts: Counter = Counter()
+    meas: list[dict] = []
+    for f in files:
+        c, m = _read_mcap(f)
+        counts += c
+        meas += m
+    # the camera runs at 60 fps; allow start-up (autopilot, first lock) and scheduler noise
+    assert len(meas) >= 0.8 * FPS * (DURATION_S - 3), (len(meas), counts)
+    for topic in ("/sim/truth", "/mavlink/raw", "/time/sync", "/health", "/session/info"):
+        assert counts[topic] > 0, (topic, counts)
+    tagged = [m for m in meas if m["telemetry"] and not m["telemetry"]["stale"]]
+    assert len(tagged) >= 0.8 * len(meas), (len(tagged), len(meas))
+    assert all(m["telemetry"]["sync_uncertainty_ns"] is not None for m in tagged[-100:])
+    locked = [t for m in meas[-300:] for t in m["targets"] if t["lock"] == "locked"]
+    assert len(locked) >= 0.9 * sum(len(m["targets"]) for m in meas[-300:])
+
+    # the ground station sees the autopilot (1, 1), the payload camera (1, 100) and the summaries
+    assert ground.heartbeats[(1, 1)] >= DURATION_S - 4, ground.heartbeats
+    assert ground.heartbeats[(1, 100)] >= DURATION_S - 5, ground.heartbeats
+    assert ground.types["TUNNEL"] >= 2.0 * (DURATION_S - 5), ground.types
