@@ -27,10 +27,12 @@ ZERO_PAD = 4  # interpolates the FFT grid 4x before the peak fit
 
 
 def dominant_hz(t_s: np.ndarray, x: np.ndarray) -> float | None:
-    """Dominant frequency of samples `x` at times `t_s` (sorted, may be uneven or gappy): the
-    Hann-windowed FFT peak of the linearly detrended, uniformly resampled window, refined by a
-    parabola through the log magnitudes (Gaussian interpolation). None when the window is too
-    short, flat, or the peak sits on the lowest resolvable bin (drift, not vibration)."""
+    """Dominant frequency of samples `x` at times `t_s` (sorted, may be uneven or gappy): the FFT
+    peak of the linearly detrended, uniformly resampled window, refined by a parabola through the
+    log magnitudes (Gaussian interpolation). Hann-windowed first (0.3 % on steady sines); a free
+    decay at the window's start is all but erased by Hann's taper, so when Hann finds no peak the
+    untapered spectrum is tried. None when the window is too short, flat, or the peak sits on the
+    lowest resolvable bin (drift, not vibration)."""
     n = len(t_s)
     if n < MIN_SPECTRUM_SAMPLES or t_s[-1] - t_s[0] < MIN_SPECTRUM_SPAN_S:
         return None
@@ -46,8 +48,16 @@ def dominant_hz(t_s: np.ndarray, x: np.ndarray) -> float | None:
     if float(np.std(xu)) < 1e-9:
         return None
     nfft = 1 << int(math.ceil(math.log2(ZERO_PAD * m)))
-    spec = np.abs(np.fft.rfft(xu * np.hanning(m), nfft))
-    k0 = int(math.ceil(nfft / m))  # below one bin of the window: indistinguishable from the trend
+    for taper in (np.hanning(m), None):
+        k = _peak_bin(np.abs(np.fft.rfft(xu if taper is None else xu * taper, nfft)), int(math.ceil(nfft / m)))
+        if k is not None:
+            return float(k / (nfft * dt))
+    return None
+
+
+def _peak_bin(spec: np.ndarray, k0: int) -> float | None:
+    """Interpolated index of the largest bin at or above k0 (below it: indistinguishable from the
+    trend); None when the largest is k0 itself or the spectrum's edge."""
     if k0 + 2 >= len(spec):
         return None
     k = k0 + int(np.argmax(spec[k0:]))
@@ -55,8 +65,7 @@ def dominant_hz(t_s: np.ndarray, x: np.ndarray) -> float | None:
         return None
     a, b, c = np.log(spec[k - 1 : k + 2] + 1e-30)
     denom = a - 2 * b + c
-    delta = 0.5 * (a - c) / denom if denom < 0 else 0.0
-    return float((k + delta) / (nfft * dt))
+    return k + (0.5 * (a - c) / denom if denom < 0 else 0.0)
 
 
 @dataclass(frozen=True)

@@ -20,7 +20,7 @@ def chunk_text(text: str, max_chunks: int = MAX_CHUNKS) -> list[bytes]:
     reliably). A text that is an exact multiple of 50 gets an empty closing chunk, because a
     receiver only knows the sequence ended when a chunk contains a NUL."""
     raw = " ".join(text.split()).encode("ascii", errors="replace")
-    limit = STATUSTEXT_CHARS * max_chunks
+    limit = STATUSTEXT_CHARS * max_chunks - 1  # the last chunk keeps room for its closing NUL
     if len(raw) > limit:
         raw = raw[: limit - 3] + b"..."
     if len(raw) <= STATUSTEXT_CHARS:

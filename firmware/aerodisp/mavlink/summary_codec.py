@@ -2,7 +2,7 @@
 payload type 0xAE01, as scaled integers. The layout is documented in DOWNLINK.md (same folder);
 change both together and bump VERSION.
 
-All integers little-endian. Every part starts with the same 6-byte header, so a ground tool can
+All integers little-endian. Every part starts with the same 5-byte header, so a ground tool can
 tell a summary part from a names part, group parts by `seq` and notice a lost one:
 
     magic u8 (0xA5 summary, 0xA6 names) | version u8 | seq u16 | part u8 (index << 4 | count)

@@ -1,0 +1,120 @@
+"""The TUNNEL summary frame: round trip within quantization, part sizes, None and saturation,
+and one-line errors for frames that are not ours."""
+
+from __future__ import annotations
+
+import random
+
+import pytest
+
+from aerodisp.mavlink import summary_codec as codec
+from aerodisp.messages import LOCK_STATES, Health, Summary, TargetSummary
+
+MIB = 1024 * 1024
+
+
+def random_summary(rnd: random.Random, n: int, t_ns: int = 987_654_321_000) -> Summary:
+    def maybe(v: float) -> float | None:
+        return None if rnd.random() < 0.15 else v
+
+    targets = [TargetSummary(
+        name=f"roi{i}", lock=rnd.choice(LOCK_STATES),
+        latest_mm=tuple(maybe(rnd.uniform(-500, 500)) for _ in range(3)),
+        rms_mm=tuple(maybe(rnd.uniform(0, 60)) for _ in range(3)),
+        dominant_hz=tuple(maybe(rnd.uniform(0.05, 30)) for _ in range(3))) for i in range(n)]
+    health = Health(t_mono_ns=t_ns, camera_fps=rnd.uniform(0, 90), frames=rnd.randint(0, 10**7),
+                    drops=rnd.randint(0, 5000), latency_ms=rnd.uniform(0, 80), link_state=rnd.choice(codec.LINK_STATES),
+                    link_rx_errors=rnd.randint(0, 100), sync_uncertainty_ns=rnd.choice([None, rnd.randint(0, 5_000_000)]),
+                    storage_free_bytes=rnd.choice([None, rnd.randint(0, 2**40)]), recording=rnd.random() < 0.5,
+                    targets_locked=rnd.randint(0, n), targets_total=n)
+    return Summary(t_mono_ns=t_ns, window_s=10.0, targets=targets, health=health)
+
+
+def close(a: float | None, b: float | None, tol: float) -> bool:
+    return (a is None and b is None) or (a is not None and b is not None and abs(a - b) <= tol)
+
+
+@pytest.mark.parametrize("n", [0, 1, 4, 8, 20])
+def test_round_trip_within_quantization(n):
+    rnd = random.Random(n)
+    for _ in range(20):
+        s = random_summary(rnd, n)
+        parts = codec.encode(s, seq=41)
+        assert all(len(p) <= codec.MAX_PAYLOAD for p in parts)
+        back = codec.decode(reversed(parts), [t.name for t in s.targets])
+        assert back.t_mono_ns == s.t_mono_ns // 1_000_000 * 1_000_000
+        assert back.window_s == s.window_s
+        assert len(back.targets) == n
+        for a, b in zip(s.targets, back.targets, strict=True):
+            assert (a.name, a.lock) == (b.name, b.lock)
+            for k in range(3):
+                assert close(a.latest_mm[k], b.latest_mm[k], 0.005 + 1e-9)
+                assert close(a.rms_mm[k], b.rms_mm[k], 0.005 + 1e-9)
+                assert close(a.dominant_hz[k], b.dominant_hz[k], 0.005 + 1e-9)
+        h, g = s.health, back.health
+        assert g is not None
+        assert abs(h.camera_fps - g.camera_fps) <= 0.005 and abs(h.latency_ms - g.latency_ms) <= 0.05
+        assert (h.frames, h.drops, h.link_state, h.link_rx_errors, h.recording, h.targets_locked, h.targets_total) == (
+            g.frames, g.drops, g.link_state, g.link_rx_errors, g.recording, g.targets_locked, g.targets_total)
+        assert close(h.sync_uncertainty_ns, g.sync_uncertainty_ns, 500)
+        assert close(h.storage_free_bytes, g.storage_free_bytes, MIB)
+
+
+def test_eight_targets_fit_two_parts():
+    s = random_summary(random.Random(8), 8)
+    parts = codec.encode(s)
+    assert [len(p) for p in parts] == [5 + 28 + 4 * 23, 5 + 4 * 23]
+
+
+def test_saturation_and_unknown_states():
+    t = TargetSummary("big", "weird", (1e9, -1e9, 0.0), (1e6, 0.0, None), (1e4, None, 0.0))
+    s = Summary(t_mono_ns=5 * 10**9, window_s=10.0, targets=[t],
+                health=Health(t_mono_ns=0, link_state="no-such-state", drops=10**9, latency_ms=1e9))
+    b = codec.decode(codec.encode(s))
+    bt = b.targets[0]
+    assert bt.latest_mm == (83886.07, -83886.07, 0.0)
+    assert bt.rms_mm == (655.34, 0.0, None)
+    assert bt.dominant_hz == (655.34, None, 0.0)
+    assert bt.lock == "lost"  # an unknown lock is never shown as locked
+    assert b.health.link_state == "unknown" and b.health.drops == 65534 and b.health.latency_ms == 6553.4
+    assert bt.name == "target0"  # no names table given
+
+
+def test_no_health_and_lost_later_part():
+    s = random_summary(random.Random(3), 8)
+    s.health = None
+    parts = codec.encode(s, seq=9)
+    b = codec.decode(parts[:1], [t.name for t in s.targets])
+    assert b.health is None
+    assert [t.name for t in b.targets] == [f"roi{i}" for i in range(4)]
+
+
+def test_names_table():
+    names = [f"deck-midspan-{i}" for i in range(12)] + ["ü-target"]
+    parts = codec.encode_names(names, seq=3)
+    assert len(parts) >= 2 and all(len(p) <= codec.MAX_PAYLOAD for p in parts)
+    table = codec.decode_names(parts)
+    assert [table[i] for i in range(len(names))] == names
+
+
+@pytest.mark.parametrize("payload,msg", [
+    (b"\xa5\x01", "shorter than the 5-byte header"),
+    (b"\x00\x01\x00\x00\x01\x00" + bytes(28), "magic 0x00"),
+    (b"\xa5\x02\x00\x00\x01" + bytes(28), "frame version 2"),
+    (b"\xa5\x01\x00\x00\x11" + bytes(28), "part 1 of 1 is impossible"),
+    (b"\xa5\x01\x00\x00\x01" + bytes(10), "shorter than the 28-byte health block"),
+    (b"\xa5\x01\x00\x00\x01" + bytes(28 + 5), "not a multiple of 23"),
+])
+def test_bad_frames_raise_one_line(payload, msg):
+    with pytest.raises(codec.CodecError, match=msg) as e:
+        codec.decode([payload])
+    assert "\n" not in str(e.value)
+
+
+def test_mixed_and_missing_parts():
+    a = codec.encode(random_summary(random.Random(1), 8), seq=1)
+    b = codec.encode(random_summary(random.Random(2), 8), seq=2)
+    with pytest.raises(codec.CodecError, match="mixed"):
+        codec.decode([a[0], b[1]])
+    with pytest.raises(codec.CodecError, match="part 0"):
+        codec.decode([a[1]])
