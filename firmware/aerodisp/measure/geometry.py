@@ -68,7 +68,7 @@ def identify_dots(img_xy: np.ndarray, board_xy: np.ndarray, prev_angle_rad: floa
         if scale_hint is not None:
             bad = np.abs(np.log(scale / scale_hint)) > math.log(1.5)
             res = np.where(bad, np.inf, res)
-        for p in np.argsort(res)[:6]:
+        for p in np.argsort(res):
             if not np.isfinite(res[p]):
                 continue
             if det[p] < 0:

@@ -45,10 +45,12 @@ def _quad_order(board_xy: np.ndarray) -> np.ndarray:
     return np.argsort(np.arctan2(board_xy[:, 1] - c[1], board_xy[:, 0] - c[0]))
 
 
-def board_depth_grid(board_xy: np.ndarray, n_side: int, margin: float = 0.08) -> np.ndarray:
-    """Board-frame points (z = 0) spread over the quadrilateral of the dots, for the depth plane."""
+def board_depth_grid(board_xy: np.ndarray, n_side: int, extent: float = 1.0) -> np.ndarray:
+    """Board-frame points (z = 0) spread over the quadrilateral of the dots (scaled by `extent`
+    about its centre: the deck around a board is often the same plane), for the depth plane."""
     q = board_xy[_quad_order(board_xy)]
-    s = np.linspace(margin, 1 - margin, n_side)
+    q = q.mean(0) + (q - q.mean(0)) * extent
+    s = np.linspace(0.0, 1.0, n_side)
     ss, tt = np.meshgrid(s, s)
     ss, tt = ss.ravel()[:, None], tt.ravel()[:, None]
     pts = (1 - ss) * (1 - tt) * q[0] + ss * (1 - tt) * q[1] + ss * tt * q[2] + (1 - ss) * tt * q[3]
@@ -67,10 +69,12 @@ class Pipeline:
         self.rois = [Track(r.name, r.diameter_mm) for r in targets.rois]
         self.patch_mm = [r.patch_mm or cfg.depth_patch_mm for r in targets.rois]
         self.pose: Pose | None = None
-        self.angle_rad: float | None = None
+        # A symmetric layout (a square) cannot say which dot is which by itself: the first acquisition
+        # then takes the board's x axis as the image's +u (within 45 deg), later ones the last heading.
+        self.angle_rad: float | None = 0.0
         self.board_was_ok = False
         self.dlt = DltBaseline(self.board_xy, cfg.dlt_eta)
-        self.grid = board_depth_grid(self.board_xy, cfg.board_depth_samples)
+        self.grid = board_depth_grid(self.board_xy, cfg.board_depth_samples, cfg.board_depth_extent)
         self.origin: list[list[float | None]] = [[None, None, None] for _ in self.rois]
         self.origin_dlt: list[float | None] = [None, None, None]  # reference's apparent x, y and board depth
         self.height_mm: list[float | None] = [None] * len(self.rois)  # last absolute board z per ROI
@@ -216,6 +220,9 @@ class Pipeline:
             if depth is not None and cfg.board_tilt_from == "depth":
                 plane = self._board_plane(depth, pose)
                 if plane is not None:
+                    # Two independent tilt estimates (dot perspective, depth slope): their mean.
+                    n_mix = plane.n * (1 - cfg.pnp_tilt_weight) - pose.R[:, 2] * cfg.pnp_tilt_weight
+                    plane.n = n_mix / np.linalg.norm(n_mix)
                     pose = pose_on_plane(plane, dots_n, self.board_xy, pose)
             reproj_px = reprojection_rms(pose, self.board_xy, dots_n) * self.cam.fx
             self.pose = pose

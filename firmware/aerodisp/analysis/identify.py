@@ -1,0 +1,144 @@
+"""Modal identification helpers on measured displacement series (NaN = not measured).
+
+- `psd_peak_hz`: the spectral peak, refined by a parabola through the log-power of the three bins
+  around it on a zero-padded, Hann-windowed periodogram (never a raw FFT bin).
+- `sine_fit`: least-squares sine (frequency, zero-to-peak amplitude, phase, offset), started at
+  the interpolated PSD peak; tolerates gaps and uneven sampling.
+- `damped_fit`: a free decay A exp(-zeta w_n t) cos(w_d t + phi) + c fitted by least squares: the
+  damped frequency and damping ratio.
+- `morlet_free_decay`: the report's method: continuous Morlet transform, ridge at the dominant
+  frequency, damping from a line through log(amplitude), frequency from a line through the phase.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import least_squares
+
+
+@dataclass(frozen=True)
+class SineFit:
+    freq_hz: float
+    amp: float  # zero-to-peak
+    phase_rad: float
+    offset: float
+    rms_residual: float
+
+
+@dataclass(frozen=True)
+class DecayFit:
+    freq_hz: float  # damped natural frequency
+    damping: float
+    amp: float
+    rms_residual: float
+
+
+def _clean(t: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    t = np.asarray(t, dtype=np.float64)
+    y = np.asarray(y, dtype=np.float64)
+    ok = np.isfinite(t) & np.isfinite(y)
+    if ok.sum() < 8:
+        raise ValueError(f"need at least 8 finite samples, got {int(ok.sum())}")
+    return t[ok], y[ok]
+
+
+def _uniform(t: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, float]:
+    """Resample onto a uniform grid at the median step (gaps filled linearly)."""
+    dt = float(np.median(np.diff(t)))
+    tg = np.arange(t[0], t[-1] + 0.5 * dt, dt)
+    return np.interp(tg, t, y), dt
+
+
+def psd_peak_hz(t: np.ndarray, y: np.ndarray, f_min_hz: float = 0.0, f_max_hz: float | None = None,
+                pad: int = 8) -> float:
+    t, y = _clean(t, y)
+    yu, dt = _uniform(t, y)
+    yu = (yu - yu.mean()) * np.hanning(len(yu))
+    n = pad * len(yu)
+    p = np.abs(np.fft.rfft(yu, n)) ** 2
+    f = np.fft.rfftfreq(n, dt)
+    band = (f > max(f_min_hz, 0.5 / (len(yu) * dt))) & (f <= (f_max_hz or f[-1]))
+    idx = np.flatnonzero(band)
+    k = int(idx[np.argmax(p[idx])])
+    if 0 < k < len(p) - 1:
+        a, b, c = np.log(p[k - 1:k + 2] + 1e-300)
+        den = a - 2 * b + c
+        delta = 0.5 * (a - c) / den if den != 0 else 0.0
+        return float(f[k] + delta * (f[1] - f[0]))
+    return float(f[k])
+
+
+def sine_fit(t: np.ndarray, y: np.ndarray, f0_hz: float | None = None, **psd_kw) -> SineFit:
+    t, y = _clean(t, y)
+    f0 = f0_hz if f0_hz is not None else psd_peak_hz(t, y, **psd_kw)
+    tc = t - t.mean()
+    w = 2 * np.pi * f0
+    a = np.column_stack([np.sin(w * tc), np.cos(w * tc), np.ones_like(tc)])
+    s, c, off = np.linalg.lstsq(a, y, rcond=None)[0]
+
+    def res(p):
+        return p[0] * np.sin(2 * np.pi * p[2] * tc + p[1]) + p[3] - y
+
+    p0 = [math.hypot(s, c), math.atan2(c, s), f0, off]
+    r = least_squares(res, p0, x_scale="jac")
+    amp, ph, f, off = r.x
+    if amp < 0:
+        amp, ph = -amp, ph + np.pi
+    ph = ph - 2 * np.pi * f * t.mean()  # phase at t = 0
+    return SineFit(float(f), float(amp), float(math.remainder(ph, 2 * np.pi)), float(off),
+                   float(np.sqrt(np.mean(r.fun ** 2))))
+
+
+def damped_fit(t: np.ndarray, y: np.ndarray, f0_hz: float | None = None, zeta0: float = 0.05) -> DecayFit:
+    """One free decay (t from its start). Fit by least squares from the PSD peak."""
+    t, y = _clean(t, y)
+    f0 = f0_hz if f0_hz is not None else psd_peak_hz(t, y)
+    t0 = t[0]
+    tt = t - t0
+
+    def model(p):
+        a, zeta, f, ph, c = p
+        wd = 2 * np.pi * f
+        wn = wd / math.sqrt(max(1 - zeta * zeta, 1e-9))
+        return a * np.exp(-zeta * wn * tt) * np.cos(wd * tt + ph) + c
+
+    best = None
+    for ph in np.linspace(-np.pi, np.pi, 8, endpoint=False):
+        p0 = [float(np.max(np.abs(y - y.mean()))), zeta0, f0, ph, float(y.mean())]
+        r = least_squares(lambda p: model(p) - y, p0, x_scale="jac",
+                          bounds=([0, 0, 0.5 * f0, -10, -np.inf], [np.inf, 0.9, 1.5 * f0, 10, np.inf]))
+        if best is None or r.cost < best.cost:
+            best = r
+    assert best is not None
+    a, zeta, f, _, _ = best.x
+    return DecayFit(float(f), float(zeta), float(a), float(np.sqrt(np.mean(best.fun ** 2))))
+
+
+def morlet_free_decay(t: np.ndarray, y: np.ndarray, f0_hz: float | None = None,
+                      wavelet: str = "cmor2.0-1.0", trim_frac: float = 0.15) -> DecayFit:
+    """Morlet ridge at the dominant frequency: log-amplitude slope gives zeta w_n, phase slope w_d."""
+    import pywt
+
+    t, y = _clean(t, y)
+    yu, dt = _uniform(t, y)
+    yu = yu - yu.mean()
+    f0 = f0_hz if f0_hz is not None else psd_peak_hz(t, y)
+    freqs = f0 * np.linspace(0.8, 1.2, 41)
+    scales = pywt.frequency2scale(wavelet, freqs * dt)
+    coef, _ = pywt.cwt(yu, scales, wavelet, sampling_period=dt)
+    k = int(np.argmax(np.abs(coef).mean(1)))
+    ridge = coef[k]
+    n = len(ridge)
+    lo, hi = int(trim_frac * n), int((1 - trim_frac) * n)  # the transform's ends are edge-affected
+    tt = np.arange(n) * dt
+    amp = np.abs(ridge[lo:hi])
+    keep = amp > 0.05 * amp.max()
+    slope_a = np.polyfit(tt[lo:hi][keep], np.log(amp[keep]), 1)[0]
+    phase = np.unwrap(np.angle(ridge[lo:hi]))
+    wd = abs(np.polyfit(tt[lo:hi], phase, 1)[0])
+    s = -slope_a  # zeta * w_n
+    zeta = s / math.sqrt(wd * wd + s * s)
+    return DecayFit(float(wd / (2 * np.pi)), float(zeta), float(amp.max()), float("nan"))
