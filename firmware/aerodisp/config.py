@@ -158,7 +158,7 @@ class MeasureConfig:
     hue_red_max_deg: float = field(default=12.0, metadata=rng(1.0, 40.0))
     sat_min: int = field(default=90, metadata=rng(0, 255))
     val_min: int = field(default=50, metadata=rng(0, 255))
-    depth_patch_mm: float = field(default=14.0, metadata=rng(2.0, 100.0))
+    depth_patch_mm: float = field(default=40.0, metadata=rng(2.0, 100.0))
     depth_min_valid_frac: float = field(default=0.3, metadata=rng(0.0, 1.0))
     dlt_eta: float = field(default=0.125, metadata=rng(0.0, 1.0))
     coast_s: float = field(default=0.15, metadata=rng(0.0, 5.0))  # missed this long -> lost
@@ -167,6 +167,8 @@ class MeasureConfig:
     area_tol: float = field(default=0.12, metadata=rng(0.01, 1.0))  # area change that means partly hidden
     board_tilt_from: str = field(default="depth", metadata=choices("depth", "pnp"))
     board_depth_samples: int = field(default=24, metadata=rng(4, 200))  # per side of the board's grid
+    board_depth_extent: float = field(default=2.5, metadata=rng(0.1, 10.0))  # depth grid / dot quad size
+    pnp_tilt_weight: float = field(default=0.5, metadata=rng(0.0, 1.0))  # board tilt: PnP vs depth plane
     rolling_shutter_s: float = field(default=0.0, metadata=rng(0.0, 0.1))  # readout time to correct for
 
 
