@@ -189,7 +189,7 @@ class LogbookConfig:
     reserve_mb: float = field(default=200.0, metadata=rng(0.0))
     prune_oldest: bool = False
     queue_max_records: int = field(default=4096, metadata=rng(16))
-    queue_max_frames: int = field(default=16, metadata=rng(1, 1024))  # frames awaiting crops (memory bound)
+    queue_max_frames: int = field(default=32, metadata=rng(1, 1024))  # frames awaiting crops (memory bound)
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,140 @@
+"""Images in the log: Foxglove's `foxglove_msgs/msg/RawImage` in the `ros2msg` encoding, with the
+CDR written by hand (a header from struct.pack, then the raw pixel bytes: no per-pixel work, no
+base64), so crops and full frames open in Foxglove's Image panel.
+
+Crops keep their place in the full image: `frame_id` is "<target>@x0=<col>,y0=<row>" (the crop's
+top-left pixel in full-image pixel coordinates), so a sub-pixel centre found in the crop is
+(u_crop + x0, v_crop + y0) in the full image, and the measurement can be redone offline.
+
+RGB is "bgr8" (OpenCV order, lossless). Depth is "16UC1" in units of 0.2 mm (value = mm * 5,
+0 = no depth, saturating at 13107 mm): a quantisation of 0.058 mm RMS, far below the stereo noise,
+and half the bytes of 32FC1.
+"""
+
+from __future__ import annotations
+
+import re
+import struct
+from dataclasses import dataclass
+
+import numpy as np
+
+RAW_IMAGE_SCHEMA_NAME = "foxglove_msgs/msg/RawImage"
+RAW_IMAGE_SCHEMA = (
+    "builtin_interfaces/Time timestamp\n"
+    "string frame_id\n"
+    "uint32 width\n"
+    "uint32 height\n"
+    "string encoding\n"
+    "uint32 step\n"
+    "uint8[] data\n"
+    "================================================================================\n"
+    "MSG: builtin_interfaces/Time\n"
+    "int32 sec\n"
+    "uint32 nanosec\n"
+)
+DEPTH_UNITS_PER_MM = 5  # 16UC1 depth value = mm * 5 (0.2 mm steps)
+DEPTH_MAX_MM = 65535 / DEPTH_UNITS_PER_MM
+_CDR_LE = b"\x00\x01\x00\x00"  # encapsulation: plain CDR, little endian
+_ORIGIN_RE = re.compile(r"^(?P<name>.*)@x0=(?P<x0>-?\d+),y0=(?P<y0>-?\d+)$")
+_BYTES_PER_PIXEL = {"bgr8": 3, "rgb8": 3, "mono8": 1, "16UC1": 2, "mono16": 2, "32FC1": 4}
+_DTYPE = {"bgr8": np.uint8, "rgb8": np.uint8, "mono8": np.uint8, "16UC1": np.uint16, "mono16": np.uint16,
+          "32FC1": np.float32}
+
+
+def _pad4(n: int) -> int:
+    return (-n) % 4
+
+
+def encode_raw_image(t_ns: int, frame_id: str, encoding: str, pixels: np.ndarray) -> bytes:
+    """CDR bytes of a RawImage holding `pixels` (HxW or HxWxC): one struct.pack for the header."""
+    h, w = pixels.shape[:2]
+    fid = frame_id.encode()
+    enc = encoding.encode()
+    sec, nsec = divmod(int(t_ns), 1_000_000_000)
+    n_fid, n_enc = len(fid) + 1, len(enc) + 1  # CDR strings count their NUL
+    pad1 = _pad4(12 + n_fid)  # payload offsets: Time (8) + length (4) + frame_id
+    pad2 = _pad4(12 + n_fid + pad1 + 12 + n_enc)
+    data = pixels.tobytes()  # C order, copies a strided crop
+    head = struct.pack(f"<4siII{n_fid}s{pad1}xIII{n_enc}s{pad2}xII", _CDR_LE, sec, nsec, n_fid, fid, w, h, n_enc,
+                       enc, w * _BYTES_PER_PIXEL[encoding], len(data))
+    return head + data
+
+
+@dataclass(frozen=True, slots=True)
+class RawImage:
+    t_ns: int
+    frame_id: str
+    width: int
+    height: int
+    encoding: str
+    step: int
+    pixels: np.ndarray
+
+
+def decode_raw_image(buf: bytes) -> RawImage:
+    """Inverse of encode_raw_image; ValueError on a malformed buffer."""
+    if len(buf) < 4 + 8 + 4 or buf[:4] != _CDR_LE:
+        raise ValueError("not a little-endian CDR RawImage")
+    p = memoryview(buf)[4:]
+    try:
+        sec, nsec = struct.unpack_from("<iI", p, 0)
+        off = 8
+        (n,) = struct.unpack_from("<I", p, off)
+        frame_id = bytes(p[off + 4: off + 4 + n - 1]).decode()
+        off += 4 + n
+        off += _pad4(off)
+        w, h = struct.unpack_from("<II", p, off)
+        off += 8
+        (n,) = struct.unpack_from("<I", p, off)
+        encoding = bytes(p[off + 4: off + 4 + n - 1]).decode()
+        off += 4 + n
+        off += _pad4(off)
+        step, n = struct.unpack_from("<II", p, off)
+        off += 8
+        data = bytes(p[off: off + n])
+    except struct.error as e:
+        raise ValueError(f"truncated RawImage: {e}") from None
+    if len(data) != n or n != step * h or encoding not in _DTYPE:
+        raise ValueError(f"inconsistent RawImage: {w}x{h} step {step} encoding {encoding!r}, {len(data)} bytes")
+    px = np.frombuffer(data, dtype=_DTYPE[encoding])
+    ch = _BYTES_PER_PIXEL[encoding] // np.dtype(_DTYPE[encoding]).itemsize
+    px = px.reshape((h, w, ch) if ch > 1 else (h, w))
+    return RawImage(sec * 1_000_000_000 + nsec, frame_id, w, h, encoding, step, px)
+
+
+def crop_origin(frame_id: str) -> tuple[str, int, int]:
+    """'tip@x0=312,y0=200' -> ('tip', 312, 200)."""
+    m = _ORIGIN_RE.match(frame_id)
+    if not m:
+        raise ValueError(f"frame_id {frame_id!r} carries no crop origin")
+    return m["name"], int(m["x0"]), int(m["y0"])
+
+
+def origin_frame_id(name: str, x0: int, y0: int) -> str:
+    return f"{name}@x0={x0},y0={y0}"
+
+
+def crop_window(width: int, height: int, u_px: float, v_px: float, size_px: int) -> tuple[int, int, int, int]:
+    """(x0, y0, w, h) of a size_px square centred on (u, v), shifted (not shrunk) to stay inside the
+    image; shrunk only when the image itself is smaller than the crop."""
+    w = min(size_px, width)
+    h = min(size_px, height)
+    x0 = int(round(u_px - (w - 1) / 2.0))
+    y0 = int(round(v_px - (h - 1) / 2.0))
+    x0 = min(max(x0, 0), width - w)
+    y0 = min(max(y0, 0), height - h)
+    return x0, y0, w, h
+
+
+def depth_to_16uc1(depth_mm: np.ndarray) -> np.ndarray:
+    """float mm -> uint16 in 0.2 mm units, rounded; 0 stays 0 (no depth), negative -> 0, saturates.
+    Frames carry 0, never NaN, where there is no depth (capture.base.Frame)."""
+    d = depth_mm * float(DEPTH_UNITS_PER_MM)
+    d += 0.5
+    np.clip(d, 0.0, 65535.0, out=d)
+    return d.astype(np.uint16)
+
+
+def depth_from_16uc1(px: np.ndarray) -> np.ndarray:
+    return px.astype(np.float32) / DEPTH_UNITS_PER_MM

@@ -1,0 +1,119 @@
+"""A recording segment: a folder of MCAP files and a manifest.json saying what they are.
+
+Status: "recording" while written (and after a crash, until repaired), "complete" once every file
+is closed with its index, "repaired" when unfinished files were rebuilt at start-up. Files carry
+size and sha256 once closed. The manifest is replaced atomically (write, fsync, rename, fsync dir),
+so a power cut leaves the old or the new one, never half of one.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from aerodisp.config import ConfigError
+
+MANIFEST = "manifest.json"
+FORMAT = "aerodisp-segment/1"
+STATUS_RECORDING, STATUS_COMPLETE, STATUS_REPAIRED = "recording", "complete", "repaired"
+FINISHED = (STATUS_COMPLETE, STATUS_REPAIRED)
+FILE_WRITING, FILE_CLOSED, FILE_SEALED, FILE_REPAIRED = "writing", "closed", "sealed", "repaired"
+_SEG_RE = re.compile(r"^(\d{4,})_")
+
+
+@dataclass
+class FileEntry:
+    name: str
+    status: str = FILE_WRITING
+    size_bytes: int | None = None
+    sha256: str | None = None
+    t_first_ns: int | None = None
+    t_last_ns: int | None = None
+    messages: int | None = None
+    note: str = ""
+
+
+@dataclass
+class Manifest:
+    name: str
+    status: str = STATUS_RECORDING
+    reason_started: str = ""
+    reason_stopped: str = ""
+    start_t_mono_ns: int | None = None
+    stop_t_mono_ns: int | None = None
+    start_utc: str | None = None  # ISO 8601 from the host clock: only as good as that clock
+    stop_utc: str | None = None
+    boot_id: str = ""  # t_mono_ns is comparable only within one boot
+    software_version: str = ""
+    files: list[FileEntry] = field(default_factory=list)
+    repair: dict[str, Any] = field(default_factory=dict)
+    format: str = FORMAT
+
+    def to_json(self) -> str:
+        return json.dumps(asdict(self), indent=1)
+
+    @property
+    def finished(self) -> bool:
+        return self.status in FINISHED
+
+
+def write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    fsync_dir(path.parent)
+
+
+def fsync_dir(folder: Path) -> None:
+    fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def save(seg_dir: Path, m: Manifest) -> None:
+    write_atomic(seg_dir / MANIFEST, m.to_json())
+
+
+def load(seg_dir: Path) -> Manifest:
+    """Read a segment's manifest; ConfigError (one line) when missing or malformed."""
+    p = seg_dir / MANIFEST
+    try:
+        d = json.loads(p.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{p}: no manifest (not a segment folder)") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ConfigError(f"{p}: unreadable manifest: {e}") from None
+    try:
+        files = [FileEntry(**f) for f in d.pop("files", [])]
+        return Manifest(files=files, **d)
+    except TypeError as e:
+        raise ConfigError(f"{p}: manifest has unexpected fields: {e}") from None
+
+
+def segment_dirs(log_dir: Path) -> list[Path]:
+    """Segment folders under log_dir, oldest first (by their sequence number)."""
+    if not log_dir.is_dir():
+        return []
+    out = [p for p in log_dir.iterdir() if p.is_dir() and _SEG_RE.match(p.name) and (p / MANIFEST).exists()]
+    return sorted(out, key=lambda p: int(_SEG_RE.match(p.name).group(1)))
+
+
+def next_sequence(log_dir: Path) -> int:
+    nums = [int(m.group(1)) for p in log_dir.iterdir() if (m := _SEG_RE.match(p.name))] if log_dir.is_dir() else []
+    return max(nums, default=0) + 1
+
+
+def boot_id() -> str:
+    try:
+        return Path("/proc/sys/kernel/random/boot_id").read_text().strip()
+    except OSError:
+        return ""

@@ -1,0 +1,165 @@
+"""Two shims over mcap 1.6.0's writer internals (pinned; on another version neither is installed and
+the stock writer runs unchanged, only slower and at zstd level 3).
+
+1. The zstd level of the chunks mcap's writer compresses.
+
+mcap 1.6.0's `Writer._Writer__finalize_chunk` calls `zstandard.compress(chunk_data)` through the
+module global `mcap.writer.zstandard`, always at level 3. Level 1 costs about half the CPU for about
+2 % more bytes, so we replace that global with a shim whose `compress` uses a per-thread level:
+the logbook's writer thread asks for its configured level, every other thread (and any other user
+of mcap in the process) keeps mcap's level 3. Pinned to mcap 1.6.0: on another version the shim is
+not installed and chunks stay at level 3 (`shim_active()` says so, the recorder reports it).
+tests/unit/test_logbook_shims.py proves the chunks are byte-identical to zstandard level 1 output.
+
+2. A faster ChunkBuilder.add_message: one struct.pack per message record instead of five packs and
+a seek back for the length (mcap's RecordBuilder), byte-identical output (tested), about 3x less
+CPU per message: the logbook writes about 1300 messages per second.
+"""
+
+from __future__ import annotations
+
+import struct
+import threading
+from importlib.metadata import PackageNotFoundError, version
+
+import zstandard
+
+PINNED_MCAP = "1.6.0"
+MCAP_DEFAULT_LEVEL = 3
+
+
+class _LevelledZstd:
+    """Stands in for the `zstandard` module inside mcap.writer (only `compress` is used there)."""
+
+    def __init__(self) -> None:
+        self._local = threading.local()
+
+    def set_level(self, level: int) -> None:
+        self._local.level = level
+        self._local.cctx = zstandard.ZstdCompressor(level=level)
+
+    def level(self) -> int:
+        return getattr(self._local, "level", MCAP_DEFAULT_LEVEL)
+
+    def compress(self, data: bytes, level: int | None = None) -> bytes:
+        cctx = getattr(self._local, "cctx", None)
+        if level is not None or cctx is None:
+            return zstandard.compress(data, MCAP_DEFAULT_LEVEL if level is None else level)
+        return cctx.compress(data)
+
+    def __getattr__(self, name: str):  # anything else mcap might touch: the real module
+        return getattr(zstandard, name)
+
+
+_SHIM = _LevelledZstd()
+_installed = False
+
+
+def _mcap_version() -> str:
+    try:
+        return version("mcap")
+    except PackageNotFoundError:
+        return "unknown"
+
+
+def install() -> bool:
+    """Install the shim into mcap.writer once; True when active."""
+    global _installed
+    if _installed:
+        return True
+    import mcap.writer
+
+    if _mcap_version() != PINNED_MCAP or getattr(mcap.writer, "zstandard", None) is not zstandard:
+        return False
+    mcap.writer.zstandard = _SHIM
+    _installed = True
+    return True
+
+
+def shim_active() -> bool:
+    return _installed
+
+
+def use_level_in_this_thread(level: int) -> int:
+    """Make chunks finalized by the calling thread use `level`; returns the level in effect."""
+    if not install():
+        return MCAP_DEFAULT_LEVEL
+    _SHIM.set_level(level)
+    return level
+
+
+_MSG_HEADER = struct.Struct("<BQHIQQ")  # opcode, record length, channel id, sequence, log time, publish time
+_MSG_FIXED = 2 + 4 + 8 + 8
+
+
+def _fast_chunk_builder():
+    from mcap._chunk_builder import ChunkBuilder
+    from mcap.records import MessageIndex
+
+    class FastChunkBuilder(ChunkBuilder):
+        def add_message(self, message) -> None:
+            self.add(message.channel_id, message.sequence, message.log_time, message.publish_time, message.data)
+
+        def add(self, cid: int, sequence: int, t: int, publish_time: int, data: bytes) -> None:
+            if self.num_messages == 0:
+                self.message_start_time = t
+                self.message_end_time = t
+            else:
+                if t < self.message_start_time:
+                    self.message_start_time = t
+                if t > self.message_end_time:
+                    self.message_end_time = t
+            idx = self.message_indices.get(cid)
+            if idx is None:
+                idx = self.message_indices[cid] = MessageIndex(channel_id=cid, records=[])
+            buf = self.record_writer._buffer
+            idx.records.append((t, buf.tell()))
+            self.num_messages += 1
+            buf.write(_MSG_HEADER.pack(5, _MSG_FIXED + len(data), cid, sequence, t, publish_time))
+            buf.write(data)
+
+    return FastChunkBuilder
+
+
+_FAST_BUILDER = None
+
+
+def speed_up(writer) -> bool:
+    """Swap a fresh mcap Writer's ChunkBuilder for the fast one; True when done."""
+    global _FAST_BUILDER
+    from mcap._chunk_builder import ChunkBuilder
+
+    if _mcap_version() != PINNED_MCAP or type(getattr(writer, "_Writer__chunk_builder", None)) is not ChunkBuilder:
+        return False
+    if _FAST_BUILDER is None:
+        _FAST_BUILDER = _fast_chunk_builder()
+    writer._Writer__chunk_builder = _FAST_BUILDER()
+    return True
+
+
+class FastAdd:
+    """Writer.add_message without building a Message object per call: the same statistics and
+    chunk bookkeeping, done directly on the (pinned) writer's state. Only valid after speed_up()."""
+
+    def __init__(self, writer) -> None:
+        self._w = writer
+        self._stats = writer._Writer__statistics
+        self._counts = self._stats.channel_message_counts
+        self._builder = writer._Writer__chunk_builder
+        self._chunk_size = writer._Writer__chunk_size
+        self._finalize = writer._Writer__finalize_chunk
+
+    def __call__(self, cid: int, t: int, data: bytes, sequence: int) -> None:
+        st = self._stats
+        if st.message_count == 0:
+            st.message_start_time = t
+        elif t < st.message_start_time:
+            st.message_start_time = t
+        if t > st.message_end_time:
+            st.message_end_time = t
+        self._counts[cid] += 1
+        st.message_count += 1
+        b = self._builder
+        b.add(cid, sequence, t, t, data)
+        if b.record_writer._buffer.tell() > self._chunk_size:
+            self._finalize()

@@ -1,0 +1,138 @@
+"""One MCAP log file being written: zstd chunks, channels registered on first use, a timed
+flush + fsync that bounds what a power cut can lose, and the sha256 of what was written."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import struct
+from pathlib import Path
+
+from mcap.writer import CompressionType, IndexType, Writer
+
+from aerodisp import __version__
+from aerodisp.logbook import mcap_shims
+from aerodisp.logbook.channels import ChannelSpec
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+LIBRARY = f"aerodisp/{__version__}"
+
+
+class _HashingFile:
+    """What mcap's Writer writes to: counts and hashes every byte on its way to the file, so
+    tell() needs no syscall and the sha256 is ready when the file closes."""
+
+    def __init__(self, path: Path) -> None:
+        self.raw = open(path, "xb", buffering=1024 * 1024)  # x: never clobber an existing log
+        self.sha = hashlib.sha256()
+        self.pos = 0
+
+    def write(self, data: bytes) -> int:
+        self.raw.write(data)  # first: a failed write must not be counted as written
+        self.sha.update(data)
+        self.pos += len(data)
+        return len(data)
+
+    def tell(self) -> int:
+        return self.pos
+
+    def flush(self) -> None:
+        self.raw.flush()
+
+
+class LogFile:
+    def __init__(self, path: Path, chunk_size_bytes: int) -> None:
+        self.path = path
+        self._out = _HashingFile(path)
+        self._w = Writer(self._out, chunk_size=chunk_size_bytes, compression=CompressionType.ZSTD,
+                         index_types=IndexType.ALL)
+        self._add = mcap_shims.FastAdd(self._w) if mcap_shims.speed_up(self._w) else self._stock_add
+        self._w.start(profile="", library=LIBRARY)
+        self._schemas: dict[tuple[str, str], int] = {}
+        self._channels: dict[str, int] = {}
+        self.counts: dict[str, int] = {}
+        self.t_first_ns: int | None = None
+        self.t_last_ns: int | None = None
+        self.synced_bytes = 0  # everything before this offset is on the medium, at a record boundary
+        self.closed = False
+
+    def channel(self, spec: ChannelSpec) -> int:
+        cid = self._channels.get(spec.topic)
+        if cid is not None:
+            return cid
+        key = (spec.schema_name, spec.schema_encoding)
+        sid = self._schemas.get(key)
+        if sid is None:
+            sid = self._w.register_schema(spec.schema_name, spec.schema_encoding, spec.schema_data)
+            self._schemas[key] = sid
+        cid = self._w.register_channel(spec.topic, spec.message_encoding, sid, dict(spec.metadata))
+        self._channels[spec.topic] = cid
+        self.counts[spec.topic] = 0
+        return cid
+
+    def _stock_add(self, cid: int, t: int, data: bytes, sequence: int) -> None:
+        self._w.add_message(cid, t, data, t, sequence)
+
+    def write(self, spec: ChannelSpec, log_time_ns: int, data: bytes, sequence: int = 0) -> None:
+        cid = self._channels.get(spec.topic) or self.channel(spec)
+        self._add(cid, log_time_ns, data, sequence & 0xFFFFFFFF)
+        self.counts[spec.topic] += 1
+        if self.t_first_ns is None:
+            self.t_first_ns = log_time_ns
+        if self.t_last_ns is None or log_time_ns > self.t_last_ns:
+            self.t_last_ns = log_time_ns
+
+    @property
+    def size_bytes(self) -> int:
+        return self._out.pos
+
+    def sync(self) -> None:
+        """Close the chunk in progress (even if small), write it out and fsync."""
+        self._w.flush()
+        os.fsync(self._out.raw.fileno())
+        self.synced_bytes = self._out.pos
+
+    def close(self) -> tuple[int, str]:
+        """Write index + footer, fsync, close; returns (size_bytes, sha256 hex)."""
+        self._w.finish()
+        self._out.flush()
+        os.fsync(self._out.raw.fileno())
+        self._out.raw.close()
+        self.closed = True
+        return self._out.pos, self._out.sha.hexdigest()
+
+    def abandon(self) -> None:
+        """After a write error: drop what is buffered, cut the file back to the last synced record
+        boundary and seal it with an empty summary, so every reader opens it; best effort."""
+        try:
+            self._out.raw.close()
+        except OSError:
+            pass
+        self.closed = True
+        seal_truncated(self.path, self.synced_bytes)
+
+
+def seal_bytes() -> bytes:
+    """DataEnd (crc 0 = not computed) + Footer without summary + magic: a valid end of file."""
+    data_end = struct.pack("<BQI", 0x0F, 4, 0)
+    footer = struct.pack("<BQQQI", 0x02, 20, 0, 0, 0)
+    return data_end + footer + MCAP_MAGIC
+
+
+def seal_truncated(path: Path, good_bytes: int) -> None:
+    fd = os.open(path, os.O_WRONLY)
+    try:
+        os.ftruncate(fd, good_bytes)
+        os.lseek(fd, good_bytes, os.SEEK_SET)
+        os.write(fd, seal_bytes())
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def sha256_file(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while block := f.read(1024 * 1024):
+            h.update(block)
+    return h.hexdigest()

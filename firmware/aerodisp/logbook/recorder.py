@@ -1,0 +1,507 @@
+"""The recorder service: catalogue records and camera frames in, MCAP segments out.
+
+Callers (measurement thread, MAVLink link, supervisor) only enqueue: put() and put_frame() never
+block and never do I/O; a full queue drops and counts. One writer thread owns every file: it
+cuts crops, encodes, writes zstd chunks (level from the config, see mcap_shims), and every
+flush_interval_s closes the chunk in progress and fsyncs, so a power cut loses at most about
+that much. It also rotates files, watches free space and survives write errors (ENOSPC, EIO):
+the file is cut back to its last synced chunk and sealed, the segment is closed, the ground is
+told through on_event, and storage() reports ok=False so new segments are refused.
+"""
+
+from __future__ import annotations
+
+import errno
+import os
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from aerodisp import __version__, messages
+from aerodisp.capture.base import Frame
+from aerodisp.config import LogbookConfig
+from aerodisp.logbook import channels as chs
+from aerodisp.logbook import fastjson, images, mcap_shims
+from aerodisp.logbook import manifest as mf
+from aerodisp.logbook import storage as st
+from aerodisp.logbook.control import StorageStatus
+from aerodisp.logbook.mcapfile import LogFile, sha256_file
+from aerodisp.logbook.repair import repair_unfinished as _repair_dir
+from aerodisp.timebase import NS_PER_S, now_ns
+
+MB = 1024 * 1024
+_CTL_TIMEOUT_S = 10.0
+_USED_REFRESH_S = 5.0
+_POLL_S = 0.2  # the writer drains the queue in batches, waking at most 5x/s: per-wake-up cache and
+# scheduler costs were half its CPU at 50 wake-ups/s. Timed flushes still happen on time (it wakes for them).
+_STOP = object()
+
+
+@dataclass
+class _Ctl:
+    op: str
+    reason: str
+    done: threading.Event
+    result: tuple[bool, str] = (False, "not run")
+
+
+@dataclass
+class _Segment:
+    path: Path
+    manifest: mf.Manifest
+    file: LogFile | None = None
+    file_index: int = 0
+    file_opened_s: float = 0.0
+    closed_bytes: int = 0
+
+
+class _Rate:
+    """Lets one frame through per period, on the frames' own clock."""
+
+    def __init__(self, hz: float) -> None:
+        self.period_ns = int(NS_PER_S / hz) if hz > 0 else 0
+        self.next_ns: int | None = None
+
+    def due(self, t_ns: int) -> bool:
+        if not self.period_ns:
+            return False
+        if self.next_ns is None or t_ns >= self.next_ns + self.period_ns or t_ns < self.next_ns - self.period_ns:
+            self.next_ns = t_ns  # first frame, or the clock jumped: re-anchor
+        if t_ns < self.next_ns:
+            return False
+        self.next_ns += self.period_ns
+        return True
+
+
+def _utc_iso() -> str:
+    return datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%S.%fZ")
+
+
+class Recorder:
+    def __init__(self, cfg: LogbookConfig, log_dir: Path, session: messages.SessionInfo,
+                 on_event: Callable[[messages.Event], None] | None = None) -> None:
+        self.cfg = cfg
+        self.log_dir = Path(log_dir)
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        self._session = session
+        self._on_event = on_event
+        self._q: deque[Any] = deque()  # append/popleft are atomic: producers never take a lock
+        self._frames_pending = 0
+        self._frames_lock = threading.Lock()
+        self._state = threading.Lock()  # guards what storage()/stats() read from other threads
+        self._recording = False
+        self._seg: _Segment | None = None
+        self._seg_name: str | None = None
+        self._seg_start_s = 0.0
+        self._failed = ""  # last write error, until a start proves the medium writable again
+        self._low_reason = ""
+        self._warned_low = False
+        self._used_bytes = 0
+        self._used_at_s = -1e9
+        self._written_bytes = 0
+        self._messages = 0
+        self._files = 0
+        self._errors = 0
+        self._dropped = 0
+        self._dropped_idle = 0
+        self._dropped_frames = 0
+        self._rejected = 0
+        self._cpu_s = 0.0
+        self._zstd_effective = 0
+        self._img_specs: dict[str, chs.ChannelSpec] = {}
+        self._rate_rgb = _Rate(cfg.full_frame_hz)
+        self._rate_depth = _Rate(cfg.full_depth_hz)
+        self.repaired: list[str] = self.repair_unfinished()
+        self._thread = threading.Thread(target=self._run, name="logbook-writer", daemon=True)
+        self._thread.start()
+        if cfg.enabled and cfg.record_on_start:
+            self.start_segment("record_on_start")
+
+    # ---- called from any thread ------------------------------------------------------------
+
+    def put(self, record: Any) -> bool:
+        """Queue a catalogue record; False when dropped (idle, queue full or not in the catalogue)."""
+        if not self._recording:
+            self._dropped_idle += 1
+            return False
+        if type(record) not in chs.RECORD_CHANNELS:
+            self._rejected += 1
+            return False
+        if len(self._q) >= self.cfg.queue_max_records:
+            self._dropped += 1
+            return False
+        self._q.append(record)
+        return True
+
+    def put_frame(self, frame: Frame, measurement: messages.Measurement) -> bool:
+        """Queue a frame for crops around measurement's targets (and the low-rate full frames).
+        Only images are written from it: the Measurement itself is recorded by put()."""
+        if not self._recording:
+            self._dropped_idle += 1
+            return False
+        with self._frames_lock:
+            if self._frames_pending >= self.cfg.queue_max_frames:
+                self._dropped_frames += 1
+                return False
+            if len(self._q) >= self.cfg.queue_max_records:
+                self._dropped_frames += 1
+                return False
+            self._frames_pending += 1
+        self._q.append(("frame", frame, measurement))
+        return True
+
+    def start_segment(self, reason: str) -> tuple[bool, str]:
+        return self._control("start", reason)
+
+    def stop_segment(self, reason: str) -> tuple[bool, str]:
+        return self._control("stop", reason)
+
+    def repair_unfinished(self) -> list[str]:
+        """Repair what a previous run left unfinished (never the segment being recorded now)."""
+        lines = _repair_dir(self.log_dir, self.cfg.chunk_size_bytes, self.cfg.zstd_level, skip=self._seg_name)
+        for line in lines:
+            self._emit(messages.SEV_NOTICE, line, write=False)
+        return lines
+
+    def storage(self) -> StorageStatus:
+        try:
+            sp = st.space(self.log_dir)
+        except OSError as e:
+            return StorageStatus(0, 0, self._used_bytes, self._recording, 0.0, self._seg_name, False,
+                                 f"log storage unavailable: {e.strerror}")
+        with self._state:
+            recording, seg, t0 = self._recording, self._seg_name, self._seg_start_s
+            failed = self._failed
+        reserve = int(self.cfg.reserve_mb * MB)
+        ok, reason = True, ""
+        if failed:
+            ok, reason = False, failed
+        elif sp.free_bytes < reserve:
+            ok, reason = False, f"storage low: {sp.free_bytes / MB:.0f} MB free, reserve {self.cfg.reserve_mb:.0f} MB"
+        rec_s = time.monotonic() - t0 if recording else 0.0
+        return StorageStatus(sp.total_bytes, sp.free_bytes, self._used_bytes, recording, rec_s, seg, ok, reason)
+
+    def stats(self) -> dict[str, Any]:
+        seg = self._seg
+        current = seg.file.size_bytes if seg and seg.file and not seg.file.closed else 0
+        return {
+            "written_bytes": self._written_bytes + current,
+            "messages": self._messages,
+            "dropped": self._dropped + self._dropped_frames,
+            "dropped_records": self._dropped,
+            "dropped_frames": self._dropped_frames,
+            "dropped_idle": self._dropped_idle,
+            "rejected": self._rejected,
+            "queue_depth": len(self._q),
+            "files": self._files,
+            "errors": self._errors,
+            "last_error": self._failed,
+            "recording": self._recording,
+            "segment": self._seg_name,
+            "writer_cpu_s": self._cpu_s,
+            "zstd_level": self._zstd_effective,
+        }
+
+    def close(self) -> None:
+        """Finish the segment (index, manifest) and stop the writer thread."""
+        if not self._thread.is_alive():
+            return
+        if self._recording:
+            self.stop_segment("shutdown")
+        self._q.append(_STOP)
+        self._thread.join(timeout=_CTL_TIMEOUT_S)
+
+    def __enter__(self) -> Recorder:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _control(self, op: str, reason: str) -> tuple[bool, str]:
+        if not self._thread.is_alive():
+            return False, "logbook writer is not running"
+        ctl = _Ctl(op, reason, threading.Event())
+        self._q.append(ctl)  # behind the records already queued; never refused for a full queue
+        if not ctl.done.wait(_CTL_TIMEOUT_S):
+            return False, "logbook writer not responding"
+        return ctl.result
+
+    # ---- writer thread -----------------------------------------------------------------------
+
+    def _run(self) -> None:
+        self._zstd_effective = mcap_shims.use_level_in_this_thread(self.cfg.zstd_level)
+        flush_s = self.cfg.flush_interval_s
+        next_flush = time.monotonic() + flush_s
+        q = self._q
+        stop = False
+        while not stop:
+            while q:
+                item = q.popleft()
+                if item is _STOP:
+                    stop = True
+                    break
+                self._guarded(self._handle, item)
+            now = time.monotonic()
+            if now >= next_flush:
+                self._guarded(self._periodic, now)
+                next_flush = now + flush_s
+                self._cpu_s = time.thread_time()
+            if not stop and not q:
+                time.sleep(max(0.0, min(_POLL_S, next_flush - time.monotonic())))
+        self._cpu_s = time.thread_time()
+
+    def _guarded(self, fn: Callable[..., None], arg: Any) -> None:
+        try:
+            fn(arg)
+        except OSError as e:
+            self._write_failed(e)
+        except Exception as e:  # a bug must not kill the writer: report it and carry on
+            self._errors += 1
+            self._emit(messages.SEV_ERROR, f"logbook: {type(e).__name__}: {e}", write=False)
+
+    def _handle(self, item: Any) -> None:
+        if isinstance(item, _Ctl):
+            try:
+                item.result = self._start(item.reason) if item.op == "start" else self._stop(item.reason)
+            finally:
+                item.done.set()
+            return
+        if isinstance(item, tuple):
+            with self._frames_lock:
+                self._frames_pending -= 1
+            if self._seg is None:
+                self._dropped_idle += 1
+                return
+            self._write_frame(item[1], item[2])
+        else:
+            if self._seg is None:
+                self._dropped_idle += 1
+                return
+            if isinstance(item, messages.SessionInfo):
+                self._session = item
+            self._write_record(item)
+        self._maybe_rotate(False)
+
+    def _write_record(self, rec: Any) -> None:
+        f = self._seg.file
+        f.write(chs.RECORD_CHANNELS[type(rec)], rec.t_mono_ns, fastjson.encode_json(rec), getattr(rec, "seq", 0))
+        self._messages += 1
+
+    def _img_spec(self, topic: str, depth: bool) -> chs.ChannelSpec:
+        spec = self._img_specs.get(topic)
+        if spec is None:
+            spec = self._img_specs[topic] = chs.image_channel(topic, depth)
+        return spec
+
+    def _write_image(self, topic: str, depth: bool, t_ns: int, seq: int, frame_id: str, px: Any) -> None:
+        enc = "16UC1" if depth else "bgr8"
+        if depth:
+            px = images.depth_to_16uc1(px)
+        self._seg.file.write(self._img_spec(topic, depth), t_ns, images.encode_raw_image(t_ns, frame_id, enc, px), seq)
+        self._messages += 1
+
+    def _write_frame(self, frame: Frame, meas: messages.Measurement) -> None:
+        t, seq, rgb, depth = frame.t_mono_ns, frame.seq, frame.rgb, frame.depth_mm
+        h, w = rgb.shape[:2]
+        cr, cd = self.cfg.crop_rgb_px, self.cfg.crop_depth_px
+        for ts in meas.targets:
+            if ts.u_px is None or ts.v_px is None:
+                continue
+            x0, y0, cw, ch = images.crop_window(w, h, ts.u_px, ts.v_px, cr)
+            self._write_image(chs.crop_topic(ts.name, "rgb"), False, t, seq, images.origin_frame_id(ts.name, x0, y0),
+                              rgb[y0:y0 + ch, x0:x0 + cw])
+            if depth is not None:
+                dh, dw = depth.shape[:2]
+                x0, y0, cw, ch = images.crop_window(dw, dh, ts.u_px * dw / w, ts.v_px * dh / h, cd)
+                self._write_image(chs.crop_topic(ts.name, "depth"), True, t, seq,
+                                  images.origin_frame_id(ts.name, x0, y0), depth[y0:y0 + ch, x0:x0 + cw])
+        full_id = images.origin_frame_id(chs.FULL_FRAME_ID, 0, 0)
+        if self._rate_rgb.due(t):
+            self._write_image(chs.FULL_RGB_TOPIC, False, t, seq, full_id, rgb)
+        if depth is not None and self._rate_depth.due(t):
+            self._write_image(chs.FULL_DEPTH_TOPIC, True, t, seq, full_id, depth)
+
+    # ---- segments and files ------------------------------------------------------------------
+
+    def _start(self, reason: str) -> tuple[bool, str]:
+        if self._seg is not None:
+            return True, f"already recording {self._seg.path.name}"
+        if not self.cfg.enabled:
+            return False, "logbook disabled in config"
+        ok, why = self._can_start()
+        if not ok:
+            self._emit(messages.SEV_WARNING, f"recording refused: {why}")
+            return False, why
+        seq = mf.next_sequence(self.log_dir)
+        name = f"{seq:04d}_{datetime.now(UTC):%Y%m%dT%H%M%SZ}"
+        path = self.log_dir / name
+        path.mkdir()
+        m = mf.Manifest(name=name, reason_started=reason, start_t_mono_ns=now_ns(), start_utc=_utc_iso(),
+                        boot_id=mf.boot_id(), software_version=__version__)
+        self._seg = _Segment(path, m)
+        with self._state:
+            self._recording, self._seg_name, self._seg_start_s = True, name, time.monotonic()
+        self._rate_rgb.next_ns = self._rate_depth.next_ns = None
+        self._open_file()
+        self._emit(messages.SEV_INFO, f"recording {name} started ({reason})")
+        return True, f"recording {name}"
+
+    def _stop(self, reason: str) -> tuple[bool, str]:
+        seg = self._seg
+        if seg is None:
+            return True, "not recording"
+        self._emit(messages.SEV_INFO, f"recording {seg.path.name} stopped ({reason})")
+        self._close_file()
+        self._finish_segment(reason)
+        return True, f"stopped {seg.path.name}"
+
+    def _finish_segment(self, reason: str) -> None:
+        seg = self._seg
+        m = seg.manifest
+        m.status, m.reason_stopped = mf.STATUS_COMPLETE, reason
+        m.stop_t_mono_ns, m.stop_utc = now_ns(), _utc_iso()
+        with self._state:
+            self._recording, self._seg_name = False, None
+        self._seg = None
+        mf.save(seg.path, m)
+
+    def _open_file(self) -> None:
+        seg = self._seg
+        name = f"part-{seg.file_index:03d}.mcap"
+        seg.manifest.files.append(mf.FileEntry(name))
+        mf.save(seg.path, seg.manifest)  # announce the file before it exists: repair finds it
+        seg.file = LogFile(seg.path / name, self.cfg.chunk_size_bytes)
+        seg.file_opened_s = time.monotonic()
+        self._files += 1
+        for spec in chs.RECORD_CHANNELS.values():
+            seg.file.channel(spec)  # the channel table in the first, tiny chunk
+        self._write_record(replace(self._session, t_mono_ns=now_ns(), segment=seg.path.name))
+        seg.file.sync()
+
+    def _entry_of(self, f: LogFile, status: str, size: int, sha: str | None, note: str = "") -> mf.FileEntry:
+        return mf.FileEntry(f.path.name, status, size, sha, f.t_first_ns, f.t_last_ns, sum(f.counts.values()), note)
+
+    def _close_file(self) -> None:
+        seg = self._seg
+        f = seg.file
+        size, sha = f.close()
+        seg.manifest.files[-1] = self._entry_of(f, mf.FILE_CLOSED, size, sha)
+        self._written_bytes += size
+        seg.file = None
+        mf.save(seg.path, seg.manifest)
+
+    def _maybe_rotate(self, timed: bool) -> None:
+        seg = self._seg
+        if seg is None or seg.file is None:
+            return
+        margin = 2 * self.cfg.chunk_size_bytes + 16 * MB  # the chunk in progress, then the index
+        too_big = seg.file.size_bytes >= self.cfg.rotate_max_bytes - margin
+        too_old = timed and time.monotonic() - seg.file_opened_s >= self.cfg.rotate_interval_s
+        if too_big or too_old:
+            self._close_file()
+            seg.file_index += 1
+            self._open_file()
+
+    def _periodic(self, now_s: float) -> None:
+        seg = self._seg
+        if seg is not None and seg.file is not None:
+            seg.file.sync()
+            self._maybe_rotate(True)
+        self._check_space(now_s)
+
+    # ---- storage guard and failures ----------------------------------------------------------
+
+    def _check_space(self, now_s: float) -> None:
+        if now_s - self._used_at_s >= _USED_REFRESH_S:
+            self._used_bytes = st.used_bytes(self.log_dir)
+            self._used_at_s = now_s
+        reserve = int(self.cfg.reserve_mb * MB)
+        free = st.space(self.log_dir).free_bytes
+        if free < reserve and self.cfg.prune_oldest:
+            for name in st.prune_oldest(self.log_dir, reserve, keep=self._seg_name):
+                self._emit(messages.SEV_NOTICE, f"pruned oldest segment {name} (prune_oldest)")
+            free = st.space(self.log_dir).free_bytes
+        if free < reserve:
+            why = f"storage low: {free / MB:.1f} MB free, reserve {self.cfg.reserve_mb:.0f} MB"
+            if self._seg is not None:
+                self._emit(messages.SEV_CRITICAL, f"recording stopped: {why}")
+                self._close_file()
+                self._finish_segment(why)
+            self._low_reason = why
+        elif free < 2 * reserve and not self._warned_low:
+            self._warned_low = True
+            self._emit(messages.SEV_WARNING, f"storage getting low: {free / MB:.0f} MB free")
+        elif free >= 2 * reserve:
+            self._warned_low = False
+
+    def _can_start(self) -> tuple[bool, str]:
+        reserve = int(self.cfg.reserve_mb * MB)
+        try:
+            free = st.space(self.log_dir).free_bytes
+            if free < reserve and self.cfg.prune_oldest:
+                st.prune_oldest(self.log_dir, reserve, keep=None)
+                free = st.space(self.log_dir).free_bytes
+        except OSError as e:
+            return False, f"log storage unavailable: {e.strerror}"
+        if free < reserve:
+            return False, f"storage low: {free / MB:.1f} MB free, reserve {self.cfg.reserve_mb:.0f} MB"
+        if self._failed:
+            probe = self.log_dir / ".write-probe"
+            try:
+                with open(probe, "wb") as f:
+                    f.write(b"\0" * 4096)
+                    f.flush()
+                    os.fsync(f.fileno())
+                probe.unlink()
+            except OSError as e:
+                return False, f"{self._failed} (still failing: {e.strerror})"
+            with self._state:
+                self._failed = ""
+        return True, ""
+
+    def _write_failed(self, e: OSError) -> None:
+        self._errors += 1
+        code = errno.errorcode.get(e.errno or 0, "?")
+        why = f"log write error {code}: {e.strerror or e}"
+        seg = self._seg
+        if seg is not None and seg.file is not None and not seg.file.closed:
+            f = seg.file
+            note = why
+            try:
+                f.abandon()
+                size = os.path.getsize(f.path)
+                entry = self._entry_of(f, mf.FILE_SEALED, size, sha256_file(f.path), note)
+            except OSError as e2:
+                entry = self._entry_of(f, mf.FILE_WRITING, f.synced_bytes, None, f"{note}; sealing failed: {e2.strerror}")
+            seg.manifest.files[-1] = entry
+            self._written_bytes += entry.size_bytes or 0
+            seg.file = None
+        with self._state:
+            self._failed = why
+        if seg is not None:
+            try:
+                self._finish_segment(why)
+            except OSError:
+                with self._state:  # manifest unwritable: it stays "recording"; the next start repairs
+                    self._recording, self._seg_name = False, None
+                self._seg = None
+        self._emit(messages.SEV_CRITICAL, f"recording stopped: {why}; measuring continues", write=False)
+
+    def _emit(self, severity: int, text: str, write: bool = True) -> None:
+        ev = messages.Event(now_ns(), severity, "logbook", text)
+        seg = self._seg
+        if write and seg is not None and seg.file is not None and not seg.file.closed:
+            try:
+                self._write_record(ev)
+            except OSError:
+                pass
+        if self._on_event is not None:
+            try:
+                self._on_event(ev)
+            except Exception:  # the supervisor's problem, not a reason to stop logging
+                pass

@@ -1,0 +1,252 @@
+"""A record-level scanner over MCAP files that tolerates what power cuts and bad cards do.
+
+mcap's own readers stop at the first damage (and make_reader returns nothing without a footer).
+This walks the record framing (opcode u8, length u64, body), checks every chunk's CRC of its
+uncompressed data, skips a chunk that fails (reporting the time span it covered), re-finds the
+framing after garbage by searching for the next chunk that decodes with a valid CRC, and stops
+cleanly at a torn end. Record bodies are parsed with mcap's own record classes.
+"""
+
+from __future__ import annotations
+
+import io
+import mmap
+import os
+import struct
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from mcap.data_stream import ReadDataStream
+from mcap.opcode import Opcode
+from mcap.records import Channel, Chunk, Footer, Message, Schema
+from mcap.stream_reader import breakup_chunk
+
+MAGIC = b"\x89MCAP0\r\n"
+_HDR = 9  # opcode u8 + length u64
+_FOOTER_LEN = _HDR + 20
+_OPCODES = {int(o) for o in Opcode}
+_COMPRESSIONS = (b"zstd", b"lz4", b"")
+_CHUNK_FIXED = 8 + 8 + 8 + 4 + 4  # times, uncompressed size, crc, compression string length
+
+
+class LogFormatError(ValueError):
+    """The path is not a readable MCAP log at all; the message is one line for the user."""
+
+
+@dataclass
+class LostSpan:
+    offset: int
+    length_bytes: int
+    t_start_ns: int | None
+    t_end_ns: int | None
+    reason: str
+
+
+@dataclass
+class ScanReport:
+    path: str
+    size_bytes: int = 0
+    footer_ok: bool = False
+    indexed: bool = False  # footer points at a summary section (chunk index present)
+    chunks_ok: int = 0
+    chunks_bad: int = 0
+    messages: int = 0
+    orphan_messages: int = 0  # messages whose channel record was lost
+    counts: dict[str, int] = field(default_factory=dict)
+    t_first_ns: int | None = None
+    t_last_ns: int | None = None
+    lost: list[LostSpan] = field(default_factory=list)
+    torn_at: int | None = None  # byte offset where the file stops mid-record / without footer
+    good_end: int = 0  # end of the last intact record of the data section
+
+    @property
+    def damaged(self) -> bool:
+        return bool(self.lost) or self.torn_at is not None or self.orphan_messages > 0
+
+
+OnMessage = Callable[[Schema | None, Channel, Message], None]
+
+
+def check_path(path: Path) -> int:
+    """Size of an MCAP file at path, or LogFormatError naming what is wrong with it."""
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        raise LogFormatError(f"{path}: no such file or directory") from None
+    except OSError as e:
+        raise LogFormatError(f"{path}: cannot open: {e.strerror}") from None
+    if not os.path.isfile(path):
+        raise LogFormatError(f"{path}: not a regular file")
+    if st.st_size == 0:
+        raise LogFormatError(f"{path}: empty file (0 bytes), not an MCAP log")
+    with open(path, "rb") as f:
+        head = f.read(len(MAGIC))
+    if head != MAGIC:
+        raise LogFormatError(f"{path}: not an MCAP file (bad magic {head[:8]!r})")
+    return st.st_size
+
+
+def footer_of(path: Path) -> Footer | None:
+    """The footer, if the file ends with footer + magic (a cleanly closed or sealed file)."""
+    try:
+        size = os.path.getsize(path)
+        if size < len(MAGIC) * 2 + _FOOTER_LEN:
+            return None
+        with open(path, "rb") as f:
+            f.seek(size - len(MAGIC) - _FOOTER_LEN)
+            tail = f.read()
+    except OSError:
+        return None
+    if tail[-len(MAGIC):] != MAGIC or tail[0] != Opcode.FOOTER or struct.unpack_from("<Q", tail, 1)[0] != 20:
+        return None
+    return Footer.read(ReadDataStream(io.BytesIO(tail[_HDR:_HDR + 20])))
+
+
+def is_indexed(path: Path) -> bool:
+    f = footer_of(path)
+    return f is not None and f.summary_start != 0
+
+
+def _parse_chunk(body: bytes | memoryview) -> Chunk:
+    return Chunk.read(ReadDataStream(io.BytesIO(body)))
+
+
+def _plausible_chunk_at(mm: mmap.mmap, pos: int, size: int) -> bool:
+    if pos + _HDR + _CHUNK_FIXED > size:
+        return False
+    (length,) = struct.unpack_from("<Q", mm, pos + 1)
+    if length < _CHUNK_FIXED + 8 or pos + _HDR + length > size:
+        return False
+    (clen,) = struct.unpack_from("<I", mm, pos + _HDR + 28)
+    if clen > 4:
+        return False
+    return bytes(mm[pos + _HDR + 32: pos + _HDR + 32 + clen]) in _COMPRESSIONS
+
+
+class _Scanner:
+    def __init__(self, path: Path, mm: mmap.mmap, size: int, on_message: OnMessage | None) -> None:
+        self.mm, self.size, self.on_message = mm, size, on_message
+        self.rep = ScanReport(path=str(path), size_bytes=size)
+        self.schemas: dict[int, Schema] = {}
+        self.channels: dict[int, Channel] = {}
+
+    def _add_schema(self, s: Schema) -> None:
+        self.schemas.setdefault(s.id, s)
+
+    def _add_channel(self, c: Channel) -> None:
+        self.channels.setdefault(c.id, c)
+
+    def _message(self, m: Message) -> None:
+        ch = self.channels.get(m.channel_id)
+        if ch is None:
+            self.rep.orphan_messages += 1
+            return
+        r = self.rep
+        r.messages += 1
+        r.counts[ch.topic] = r.counts.get(ch.topic, 0) + 1
+        r.t_first_ns = m.log_time if r.t_first_ns is None else min(r.t_first_ns, m.log_time)
+        r.t_last_ns = m.log_time if r.t_last_ns is None else max(r.t_last_ns, m.log_time)
+        if self.on_message is not None:
+            self.on_message(self.schemas.get(ch.schema_id), ch, m)
+
+    def _chunk(self, pos: int, body: memoryview) -> bool:
+        """Decode one chunk record; False (and a lost span) when it is damaged."""
+        try:
+            chunk = _parse_chunk(body)
+            records = breakup_chunk(chunk, validate_crc=True)
+        except Exception as e:  # CRC mismatch, zstd error, truncated body: all mean "chunk lost"
+            t0 = t1 = None
+            if len(body) >= 16:
+                t0, t1 = struct.unpack_from("<QQ", body, 0)
+            self.rep.chunks_bad += 1
+            self.rep.lost.append(LostSpan(pos, _HDR + len(body), t0, t1, _why(e)))
+            return False
+        self.rep.chunks_ok += 1
+        for rec in records:
+            if isinstance(rec, Schema):
+                self._add_schema(rec)
+            elif isinstance(rec, Channel):
+                self._add_channel(rec)
+            elif isinstance(rec, Message):
+                self._message(rec)
+        return True
+
+    def _resync(self, pos: int, reason: str) -> int | None:
+        """Next offset after `pos` where a chunk with a valid CRC starts, or None."""
+        mm, size = self.mm, self.size
+        cand = pos + 1
+        while True:
+            cand = mm.find(b"\x06", cand, size)
+            if cand < 0:
+                return None
+            if _plausible_chunk_at(mm, cand, size):
+                (length,) = struct.unpack_from("<Q", mm, cand + 1)
+                try:
+                    breakup_chunk(_parse_chunk(memoryview(mm)[cand + _HDR: cand + _HDR + length]), validate_crc=True)
+                    return cand
+                except Exception:
+                    pass
+            cand += 1
+
+    def run(self) -> ScanReport:
+        mm, size, rep = self.mm, self.size, self.rep
+        pos = len(MAGIC)
+        in_data = True
+        last_t = None
+        while pos < size:
+            if pos + _HDR > size:
+                rep.torn_at = pos
+                break
+            op = mm[pos]
+            (length,) = struct.unpack_from("<Q", mm, pos + 1)
+            end = pos + _HDR + length
+            if op not in _OPCODES or end > size:
+                nxt = self._resync(pos, "framing")
+                if nxt is None:
+                    rep.torn_at = pos
+                    break
+                rep.lost.append(LostSpan(pos, nxt - pos, last_t, None, f"unreadable bytes (opcode 0x{op:02x})"))
+                pos = nxt
+                continue
+            body = memoryview(mm)[pos + _HDR: end]
+            if op == Opcode.CHUNK:
+                if self._chunk(pos, body):
+                    last_t = rep.t_last_ns
+            elif op == Opcode.SCHEMA:
+                self._add_schema(Schema.read(ReadDataStream(io.BytesIO(body))))
+            elif op == Opcode.CHANNEL:
+                self._add_channel(Channel.read(ReadDataStream(io.BytesIO(body))))
+            elif op == Opcode.MESSAGE and in_data:
+                self._message(Message.read(ReadDataStream(io.BytesIO(body)), length))
+            elif op == Opcode.DATA_END:
+                in_data = False
+            elif op == Opcode.FOOTER:
+                footer = Footer.read(ReadDataStream(io.BytesIO(body)))
+                rep.footer_ok = bytes(mm[end:end + len(MAGIC)]) == MAGIC
+                rep.indexed = rep.footer_ok and footer.summary_start != 0
+                if in_data:
+                    rep.good_end = pos
+                pos = end
+                break
+            pos = end
+            if in_data:
+                rep.good_end = pos
+        if not rep.footer_ok and rep.torn_at is None:
+            rep.torn_at = pos
+        return rep
+
+
+def _why(e: Exception) -> str:
+    name = type(e).__name__
+    if name == "CRCValidationError":
+        return "CRC mismatch"
+    return f"{name}: {str(e).splitlines()[0] if str(e) else 'undecodable'}"
+
+
+def scan(path: str | Path, on_message: OnMessage | None = None) -> ScanReport:
+    """Walk every record of the file; LogFormatError if it is not an MCAP file at all."""
+    path = Path(path)
+    size = check_path(path)
+    with open(path, "rb") as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as mm:
+        return _Scanner(path, mm, size, on_message).run()
