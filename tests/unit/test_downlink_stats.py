@@ -132,7 +132,8 @@ def test_summary_cadence_and_bytes_counted():
     assert d.summaries_sent == 20
     msgs = sink.messages()
     tunnels = [m for m in msgs if m.get_type() == "TUNNEL"]
-    assert len(tunnels) == 20 * 2 + 1  # two parts per summary, one names table
+    # two parts per summary; the names table (one part) with the first 6 summaries, then every 10 s
+    assert len(tunnels) == 20 * 2 + 6
     assert sum(m.get_type() == "NAMED_VALUE_FLOAT" for m in msgs) == 2 * 3
     assert d.bytes_sent["TUNNEL"] == sum(len(m.get_msgbuf()) for m in tunnels)
 

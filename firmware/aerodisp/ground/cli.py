@@ -72,6 +72,9 @@ def listen(connect: str, duration_s: float | None, out: TextIO, system_id: int =
     except Exception as e:  # pymavlink raises whatever the OS or its URL parser raises
         print(f"aerodisp ground: cannot open {connect!r}: {e}", file=sys.stderr)
         return 2
+    port = getattr(conn, "port", None)
+    if hasattr(port, "getsockname"):
+        print(f"listening on {connect} (udp port {port.getsockname()[1]})", file=out, flush=True)
     dec = GroundDecoder()
     t_end = None if duration_s is None else time.monotonic() + duration_s
     t_hb = 0.0

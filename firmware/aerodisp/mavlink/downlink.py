@@ -24,6 +24,7 @@ MAX_FPS = 240.0  # the highest rig.fps: sizes the ring buffers for a full window
 MIN_SPECTRUM_SAMPLES = 16
 MIN_SPECTRUM_SPAN_S = 1.0
 ZERO_PAD = 4  # interpolates the FFT grid 4x before the peak fit
+NAMES_AT_START = 6  # summaries that carry the names table too, before it drops to names_period_s
 
 
 def dominant_hz(t_s: np.ndarray, x: np.ndarray) -> float | None:
@@ -128,6 +129,7 @@ class Downlink:
         self._t0_ns: int | None = None
         self._t_next_summary_ns: int | None = None
         self._t_next_names_ns: int | None = None
+        self._names_boost = NAMES_AT_START
         self._t_next_named_ns: int | None = None
         self.summaries_sent = 0
         self.measurements = 0
@@ -178,14 +180,19 @@ class Downlink:
     def tick(self, t_mono_ns: int) -> None:
         if self._t0_ns is None:
             self._t0_ns = t_mono_ns
+        sent_summary = False
         if _due(t_mono_ns, self._t_next_summary_ns):
+            sent_summary = True
             self._t_next_summary_ns = _next(t_mono_ns, self._t_next_summary_ns, 1.0 / self.cfg.summary_hz)
             self._last = self.compute(t_mono_ns)
             self._send_tunnel(summary_codec.encode(self._last, self._seq))
             self._seq = (self._seq + 1) & 0xFFFF
             self.summaries_sent += 1
-        if _due(t_mono_ns, self._t_next_names_ns):
-            self._t_next_names_ns = _next(t_mono_ns, self._t_next_names_ns, self.cfg.names_period_s)
+        # the first few summaries carry the names table too (a ground may still be joining), then
+        # it goes every names_period_s
+        if (sent_summary and self._names_boost > 0) or (self._names_boost == 0 and _due(t_mono_ns, self._t_next_names_ns)):
+            self._names_boost = max(0, self._names_boost - 1)
+            self._t_next_names_ns = t_mono_ns + int(self.cfg.names_period_s * NS_PER_S)
             self._send_tunnel(summary_codec.encode_names(self.roi_names, self._seq))
         if self.cfg.named_values and self._last is not None and _due(t_mono_ns, self._t_next_named_ns):
             self._t_next_named_ns = _next(t_mono_ns, self._t_next_named_ns, self.cfg.named_value_period_s)
