@@ -209,6 +209,8 @@ class AutopilotLink:
             msgs = self.parser.feed(data)
             if datagrams:
                 self.parser.reset()  # a frame never spans datagrams: a partial one is damage
+                if msgs:
+                    self.transport.accept_peer()
             for m in msgs:
                 self._dispatch(m, t_rx)
 

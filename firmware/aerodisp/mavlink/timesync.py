@@ -4,14 +4,18 @@ Model: t_boot = t_mono + offset(t_mono), offset(t) = a + b * (t - t_ref): a cons
 linear drift b (the autopilot's crystal; drift_ppm = b * 1e6).
 
 A round trip sent at host time t1, answered with the autopilot's boot time tc1, received at t2,
-only tells that the autopilot stamped tc1 somewhere in [t1, t2]. ArduPilot answers from its main
-loop, so replies wait 0-2.5 ms unevenly and the link adds its own delay: the midpoint is only
-good for the quickest round trips. So the samples are binned in time (1 s), the minimum-RTT
-sample of each bin is kept, and a line is fitted to those by weighted least squares, each weighted
-by 12 / rtt^2 (the inverse variance of a stamp uniform inside its round trip), with a prior on the
-drift (1 sigma = DRIFT_PRIOR_PPM) so that a few seconds of samples do not invent one. The stated
-1-sigma uncertainty is the fit's standard error at the query time (growing away from the samples),
-inflated by the residual scatter when that is larger than the round trips explain.
+only tells that the autopilot stamped tc1 somewhere in [t1, t2]:
+    tc1 - t2 <= offset <= tc1 - t1.
+ArduPilot answers from its main loop, so replies wait 0-2.5 ms unevenly before the stamp and the
+link delays them after it: even the quickest round trip's midpoint is biased. The tightest upper
+and lower bounds usually come from different round trips, so the estimate uses the bounds, not
+the midpoints: per 1 s bin the tightest lower and upper bound are kept, and the estimate is the
+line with the largest margin to all of them over the window (for each slope the offsets every
+bound allows form an interval; the slope where it is widest wins, found by golden-section search
+on that concave width). The slope is the drift (held at 0 until MIN_DRIFT_SPAN_S of samples
+exist). The stated 1-sigma uncertainty: the true line lies inside the band (width / sqrt(12) at
+the centre) with a slope somewhere in the range the bounds allow (range / sqrt(12) per second
+away from the centre).
 
 A reboot shows as the boot clock jumping back: a reply (or a message's time_boot_ms) more than
 REBOOT_JUMP_NS earlier than the estimate predicts. Then every sample is dropped.
@@ -30,7 +34,9 @@ import numpy as np
 from aerodisp import messages
 
 REBOOT_JUMP_NS = 1_000_000_000
-DRIFT_PRIOR_PPM = 100.0  # 1-sigma of a crystal's drift: the slope's prior
+DRIFT_MAX_PPM = 500.0  # no crystal is worse; bounds the fitted slope
+DRIFT_PRIOR_PPM = 50.0  # 1 sigma of an unknown drift, used before MIN_DRIFT_SPAN_S of samples
+MIN_DRIFT_SPAN_S = 3.0
 MIN_RTT_NS = 20_000.0  # no round trip is trusted more than this
 
 
@@ -49,14 +55,13 @@ class TimeSync:
         self._pending: collections.OrderedDict[int, None] = collections.OrderedDict()
         self._max_pending = max_pending
         self._samples: collections.deque[_Sample] = collections.deque()
-        # fit state: offset(t) = a + b (t - t_ref); var(t) = k (1/sw + (t - t_bar)^2 / sxx)
+        # fit state: offset(t) = a + b (t - t_ref); var(t) = var0 + var_b (t - t_bar)^2
         self._a = 0.0
         self._b = 0.0
         self._t_ref = 0
         self._t_bar = 0.0
-        self._sw = 1.0
-        self._sxx = 1.0
-        self._k = 1.0
+        self._var0 = 0.0
+        self._var_b = 0.0
         self._have = False
         self._utc_minus_mono: collections.deque[int] = collections.deque(maxlen=33)
         self.samples_total = 0
@@ -96,7 +101,7 @@ class TimeSync:
             off, unc = self._offset_at(t_mid)
             return messages.TimeSyncSample(t_mono_ns=t_mid, rtt_ns=rtt, tc1_ns=tc1_ns, offset_ns=int(round(off)),
                                            drift_ppm=self._b * 1e6, uncertainty_ns=int(round(unc)),
-                                           used=s in used, reboot=reboot)
+                                           used=id(s) in used, reboot=reboot)
 
     def check_boot_ms(self, time_boot_ms: int, t_recv_ns: int) -> bool:
         """A message's time_boot_ms: True (and everything reset) if the boot clock went back."""
@@ -178,42 +183,85 @@ class TimeSync:
 
     def _offset_at(self, t_ns: int) -> tuple[float, float]:
         off = self._a + self._b * (t_ns - self._t_ref)
-        var = self._k * (1.0 / self._sw + (t_ns - self._t_bar) ** 2 / self._sxx)
+        var = self._var0 + self._var_b * float(t_ns - self._t_bar) ** 2
         return off, math.sqrt(var)
 
-    def _refit(self) -> list[_Sample]:
-        bins: dict[int, _Sample] = {}
+    def _refit(self) -> set[int]:
+        """Fit the line; returns ids of the samples whose bounds were kept (per-bin extremes)."""
+        lo_best: dict[int, _Sample] = {}
+        hi_best: dict[int, _Sample] = {}
         for s in self._samples:
             k = s.t_mid_ns // self.bin_ns
-            best = bins.get(k)
-            if best is None or s.rtt_ns < best.rtt_ns:
-                bins[k] = s
-        used = sorted(bins.values(), key=lambda s: s.t_mid_ns)
-        if not used:
+            lo, hi = lo_best.get(k), hi_best.get(k)
+            if lo is None or s.off_ns - s.rtt_ns / 2 > lo.off_ns - lo.rtt_ns / 2:
+                lo_best[k] = s
+            if hi is None or s.off_ns + s.rtt_ns / 2 < hi.off_ns + hi.rtt_ns / 2:
+                hi_best[k] = s
+        if not lo_best:
             self._have = False
-            return used
-        t_ref = used[-1].t_mid_ns
-        off0 = used[-1].off_ns
-        t = np.array([s.t_mid_ns - t_ref for s in used], dtype=np.float64)
-        y = np.array([s.off_ns - off0 for s in used], dtype=np.float64)
-        rtt = np.maximum(np.array([s.rtt_ns for s in used], dtype=np.float64), MIN_RTT_NS)
-        w = 12.0 / rtt**2  # 1 / variance of a stamp uniform inside the round trip
-        sw = float(w.sum())
-        tb = float((w * t).sum() / sw)
-        yb = float((w * y).sum() / sw)
-        # drift: weighted least squares with a prior b ~ N(0, DRIFT_PRIOR_PPM): a few seconds of
-        # samples cannot tell a drift from noise, a minute can
-        sxx = float((w * (t - tb) ** 2).sum()) + 1.0 / (DRIFT_PRIOR_PPM * 1e-6) ** 2
-        b = float((w * (t - tb) * (y - yb)).sum() / sxx)
-        a = yb - b * tb
-        chi2 = float((w * (y - (a + b * t)) ** 2).sum())
-        n = len(used)
-        self._k = max(1.0, chi2 / (n - 2)) if n > 2 else 1.0  # inflate when the scatter says so
-        self._sw = sw
-        self._sxx = sxx
-        self._t_bar = t_ref + tb
+            return set()
+        newest = self._samples[-1]
+        t_ref, off0 = newest.t_mid_ns, newest.off_ns
+        # units for the solver: seconds and microseconds (so the drift comes out in ppm)
+        t_lo = np.array([(s.t_mid_ns - t_ref) / 1e9 for s in lo_best.values()])
+        y_lo = np.array([(s.off_ns - s.rtt_ns / 2 - off0) / 1e3 for s in lo_best.values()])
+        t_hi = np.array([(s.t_mid_ns - t_ref) / 1e9 for s in hi_best.values()])
+        y_hi = np.array([(s.off_ns + s.rtt_ns / 2 - off0) / 1e3 for s in hi_best.values()])
+        span_s = float(max(t_lo.max(), t_hi.max()) - min(t_lo.min(), t_hi.min()))
+        drift_max = DRIFT_MAX_PPM if span_s >= MIN_DRIFT_SPAN_S else 0.0
+        b_ppm, b_lo, b_hi, width_us = _envelope_fit(t_lo, y_lo, t_hi, y_hi, drift_max)
+        a_us = (float(np.max(y_lo - b_ppm * t_lo)) + float(np.min(y_hi - b_ppm * t_hi))) / 2.0
+        t_c = float(np.concatenate([t_lo, t_hi]).mean())
+        # The true line lies inside the band: about uniform over its width at the centre; its
+        # slope anywhere in [b_lo, b_hi], the slopes the bounds allow.
+        self._var0 = ((abs(width_us) + MIN_RTT_NS / 1e3) * 1e3) ** 2 / 12.0
+        self._var_b = ((b_hi - b_lo) * 1e-6) ** 2 / 12.0 if drift_max else (DRIFT_PRIOR_PPM * 1e-6) ** 2
+        self._t_bar = t_ref + int(t_c * 1e9)
         self._t_ref = t_ref
-        self._a = off0 + a
-        self._b = b
+        self._a = off0 + a_us * 1e3
+        self._b = b_ppm * 1e-6
         self._have = True
-        return used
+        return {id(s) for s in lo_best.values()} | {id(s) for s in hi_best.values()}
+
+
+def _envelope_fit(t_lo, y_lo, t_hi, y_hi, drift_max: float) -> tuple[float, float, float, float]:
+    """For a slope b, the offsets allowed by every bound form the interval
+    [max(lo - b t), min(hi - b t)]; its width g(b) is concave in b. The estimate takes the slope
+    where the interval is widest (the line with the largest margin to all bounds) and reports the
+    range of slopes where the interval is not empty (or, if no line fits every bound, where it is
+    no worse than the best by MIN_RTT_NS). Returns (b, b_lo, b_hi, width at b); units us and s."""
+
+    def g(b: float) -> float:
+        return float(np.min(y_hi - b * t_hi) - np.max(y_lo - b * t_lo))
+
+    if drift_max <= 0.0:
+        return 0.0, 0.0, 0.0, g(0.0)
+    lo, hi = -drift_max, drift_max
+    inv_phi = (math.sqrt(5.0) - 1.0) / 2.0
+    x1, x2 = hi - inv_phi * (hi - lo), lo + inv_phi * (hi - lo)
+    g1, g2 = g(x1), g(x2)
+    for _ in range(45):  # golden section: the bracket shrinks to 4e-10 of its start
+        if g1 < g2:
+            lo, x1, g1 = x1, x2, g2
+            x2 = lo + inv_phi * (hi - lo)
+            g2 = g(x2)
+        else:
+            hi, x2, g2 = x2, x1, g1
+            x1 = hi - inv_phi * (hi - lo)
+            g1 = g(x1)
+    b = (lo + hi) / 2.0
+    g_best = g(b)
+    thr = min(0.0, g_best) - MIN_RTT_NS / 1e3
+
+    def edge(inside: float, outside: float) -> float:
+        if g(outside) >= thr:
+            return outside
+        for _ in range(25):  # to 3e-5 ppm
+            mid = (inside + outside) / 2.0
+            if g(mid) >= thr:
+                inside = mid
+            else:
+                outside = mid
+        return inside
+
+    return b, edge(b, -drift_max), edge(b, drift_max), g_best

@@ -3,7 +3,7 @@ already open file descriptor (a pty master held by a test or a parent process).
 
 Connection strings (used by `mavlink.autopilot` and the simulated autopilot's links):
 
-    udpin:HOST:PORT        bind HOST:PORT and wait; replies go to whoever sent last
+    udpin:HOST:PORT        bind HOST:PORT and wait; replies go to whoever last sent a valid frame
                            (what mavlink-router and ArduPilot SERIALx-over-network do). PORT 0 = ephemeral.
     udpout:HOST:PORT       send to HOST:PORT from an ephemeral local port; read replies on that port
     serial:DEVICE[:BAUD]   pyserial, e.g. serial:/dev/serial0:921600 (BAUD default 115200)
@@ -162,6 +162,7 @@ class UdpTransport(Transport):
         self._sock: socket.socket | None = None
         self.peer: tuple[str, int] | None = (ep.host, ep.port) if ep.kind == "udpout" else None
         self.local_port = 0  # kept across reopen so an ephemeral udpin port stays the same
+        self.last_addr: tuple[str, int] | None = None
 
     def _open(self) -> None:
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -188,9 +189,16 @@ class UdpTransport(Transport):
             data, addr = self._sock.recvfrom(UDP_MAX_BYTES)
         except ConnectionRefusedError:
             return b""  # ICMP port unreachable from an earlier send: the peer is not up yet
-        if self.ep.kind == "udpin":
+        self.last_addr = addr
+        if self.ep.kind == "udpin" and self.peer is None:
             self.peer = addr
         return data
+
+    def accept_peer(self) -> None:
+        """udpin: reply to the sender of the last datagram. The link calls this only when that
+        datagram held a valid MAVLink frame, so junk from elsewhere cannot steal the link."""
+        if self.ep.kind == "udpin" and self.last_addr is not None:
+            self.peer = self.last_addr
 
     def _write(self, data: bytes) -> bool:
         if self.peer is None or self._sock is None:

@@ -232,6 +232,8 @@ class SimAutopilot:
                 lk.rx.extend(lk.parser.feed(data))
                 if isinstance(lk.t, UdpTransport):
                     lk.parser.reset()
+                    if lk.rx:
+                        lk.t.accept_peer()
 
     # ------------------------------------------------------------------ main loop
     def _main_loop(self, now: int) -> None:

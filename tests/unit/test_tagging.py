@@ -1,0 +1,109 @@
+"""Tagger: slerp and linear interpolation of telemetry series against a known trajectory."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation, Slerp
+
+from aerodisp.mavlink.tagging import Series, Tagger, euler_to_q, slerp
+from aerodisp.sim.uav import UavParams, UavTrajectory
+
+T0 = 1_000_000_000_000
+
+
+def angle_deg(q_a, q_b) -> float:
+    d = abs(float(np.dot(q_a, q_b))) / (np.linalg.norm(q_a) * np.linalg.norm(q_b))
+    return float(np.degrees(2 * np.arccos(min(1.0, d))))
+
+
+def fill(tagger: Tagger, traj: UavTrajectory, hz: float, dur_s: float, what=("q", "local")):
+    for k in range(int(dur_s * hz)):
+        t_ns = T0 + int(k * 1e9 / hz)
+        st = traj.state((t_ns - T0) / 1e9)
+        if "q" in what:
+            tagger.add(Tagger.QUAT, t_ns, st.q_wxyz)
+        if "euler" in what:
+            tagger.add(Tagger.EULER, t_ns, euler_to_q(*st.euler_rad))
+        if "local" in what:
+            tagger.add(Tagger.LOCAL, t_ns, (*st.pos_ned_m, *st.vel_ned_m_s))
+
+
+def test_slerp_matches_scipy_and_extrapolates():
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        r0, r1 = Rotation.random(random_state=rng), Rotation.random(random_state=rng)
+        q0 = np.roll(r0.as_quat(), 1)
+        q1 = np.roll(r1.as_quat(), 1)
+        u = float(rng.uniform(0, 1))
+        ref = Slerp([0, 1], Rotation.concatenate([r0, r1]))([u])
+        assert angle_deg(slerp(q0, q1, u), np.roll(ref.as_quat()[0], 1)) < 1e-6
+    # constant-rate rotation: u = 1.5 continues it
+    qa = np.array([1.0, 0, 0, 0])
+    qb = np.array([np.cos(0.05), np.sin(0.05), 0, 0])
+    q = slerp(qa, qb, 1.5)
+    assert angle_deg(q, np.array([np.cos(0.075), np.sin(0.075), 0, 0])) < 1e-6
+
+
+def test_euler_to_q_matches_trajectory_convention():
+    traj = UavTrajectory(UavParams(wobble_deg=8.0, yaw_deg=40.0), seed=3)
+    for t in np.linspace(0, 10, 25):
+        st = traj.state(float(t))
+        assert angle_deg(euler_to_q(*st.euler_rad), st.q_wxyz) < 1e-9
+
+
+def test_attitude_at_frame_instants_50hz_under_0p01deg():
+    traj = UavTrajectory(UavParams(wobble_deg=0.5), seed=7)
+    tagger = Tagger(stale_after_s=0.5)
+    fill(tagger, traj, 50.0, 10.0)
+    errs, pos_errs = [], []
+    for k in range(1, 590):  # 60 fps frames, offset from the message times
+        t_ns = T0 + int(k * 1e9 / 60) + 3_000_000
+        tag = tagger.tag(t_ns)
+        st = traj.state((t_ns - T0) / 1e9)
+        assert not tag.stale
+        errs.append(angle_deg(tag.q_wxyz, st.q_wxyz))
+        pos_errs.append(np.linalg.norm(np.subtract(tag.pos_ned_m, st.pos_ned_m)))
+        assert -20_000_000 <= tag.age_ns <= 0  # interpolated: the newest used is just after the frame
+    assert max(errs) < 0.01, max(errs)
+    assert max(pos_errs) < 1e-4  # 0.1 mm: drift is slow against 50 Hz
+
+
+def test_holding_is_worse_than_slerp():
+    """The reason for interpolating: nearest-sample attitude errs ~10x more at 50 Hz."""
+    traj = UavTrajectory(UavParams(wobble_deg=2.0, wobble_band_hz=(0.5, 2.0)), seed=8)
+    tagger = Tagger(stale_after_s=0.5)
+    fill(tagger, traj, 50.0, 4.0)
+    e_slerp, e_hold = [], []
+    s = tagger.series[Tagger.QUAT]
+    for k in range(10, 200):
+        t_ns = T0 + int((k + 0.5) * 1e9 / 50)
+        st = traj.state((t_ns - T0) / 1e9)
+        e_slerp.append(angle_deg(tagger.tag(t_ns).q_wxyz, st.q_wxyz))
+        e_hold.append(angle_deg(s.v[k], st.q_wxyz))
+    assert np.mean(e_hold) > 10 * np.mean(e_slerp)
+
+
+def test_euler_fallback_and_stale():
+    traj = UavTrajectory(UavParams(), seed=9)
+    tagger = Tagger(stale_after_s=0.2)
+    assert tagger.tag(T0).stale and tagger.tag(T0).q_wxyz is None
+    fill(tagger, traj, 20.0, 2.0, what=("euler",))
+    t_ns = T0 + 1_025_000_000
+    tag = tagger.tag(t_ns)
+    assert not tag.stale and tag.pos_ned_m is None
+    assert angle_deg(tag.q_wxyz, traj.state(1.025).q_wxyz) < 0.02
+    # 0.3 s after the last message: held (extrapolation is bounded) and flagged stale
+    late = T0 + 2_250_000_000
+    tag = tagger.tag(late)
+    assert tag.stale and tag.age_ns == pytest.approx(late - (T0 + 1_950_000_000))
+
+
+def test_series_slides_and_rejects_out_of_order():
+    s = Series(1, capacity=8)
+    for k in range(100):
+        assert s.add(k * 10, (float(k),))
+    assert not s.add(500, (0.0,))  # older than the newest
+    assert s.n <= 16 and s.t[s.n - 1] == 990
+    i0, i1, u = s.bracket(985)
+    assert s.v[i0][0] + u * (s.v[i1][0] - s.v[i0][0]) == pytest.approx(98.5)
