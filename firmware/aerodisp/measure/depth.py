@@ -19,14 +19,23 @@ class PatchDepth:
     valid_frac: float
 
 
-def robust_mean(vals: np.ndarray) -> float:
-    """Mean of the values within MAD_K robust sigmas of the median."""
-    med = float(np.median(vals))
-    dev = np.abs(vals - med)
-    sig = 1.4826 * float(np.median(dev))
-    if sig <= 0.0:
-        return med
-    return float(vals[dev <= MAD_K * sig].mean())
+def robust_mean(vals: np.ndarray, passes: int = 2) -> float:
+    """Mean after clipping at MAD_K sigmas around the median, twice (sigma from the clipped set).
+
+    The median is taken by a partial sort of a subsample: patches hold up to thousands of pixels
+    and this runs per target per frame."""
+    sub = vals[:: max(1, vals.size // 256)]
+    centre = float(np.partition(sub, sub.size // 2)[sub.size // 2])
+    keep = vals
+    for _ in range(passes):
+        sig = float(keep.std())
+        if sig <= 0.0:
+            break
+        keep = vals[np.abs(vals - centre) <= MAD_K * sig]
+        if keep.size == 0:
+            return centre
+        centre = float(keep.mean())
+    return centre
 
 
 def patch_depth(depth_mm: np.ndarray, u_px: float, v_px: float, half_px: int, min_valid_frac: float) -> PatchDepth:

@@ -113,8 +113,9 @@ def measure_disc(bgr: np.ndarray, u_px: float, v_px: float, half_px: int, cp: Co
     comp = (labels == k).astype(np.uint8)
     grown = cv2.dilate(comp, _disc_kernel(grow_px))
     red = redness(win)
-    outside = red[grown == 0]
-    bg = float(np.median(outside)) if outside.size >= 8 else 0.0
+    n_out = red.size - int(cv2.countNonZero(grown))
+    # Background redness: the mean outside the grown disc (means, not medians: this is the hot path).
+    bg = (float(red.sum()) - float((red * grown).sum())) / n_out if n_out >= 8 else 0.0
     wgt = (red - bg) * grown
     m = cv2.moments(wgt, binaryImage=False)
     m00 = m["m00"]
@@ -122,8 +123,7 @@ def measure_disc(bgr: np.ndarray, u_px: float, v_px: float, half_px: int, cp: Co
         return None
     cu = m["m10"] / m00
     cv_ = m["m01"] / m00
-    inside = red[comp.astype(bool)]
-    contrast = float(np.median(inside)) - bg
+    contrast = float(cv2.mean(red, mask=comp)[0]) - bg
     if contrast <= 1.0:
         return None
     area = m00 / contrast

@@ -1,0 +1,73 @@
+"""Speed of the measurement (not a test): 8 ROI targets + the reference board at 1280x800 on one core,
+against the report's full-frame chain on the same frames in the same run.
+
+Frames come from the simulated rig (Table 3.4 scenario, OV9782 1280x800 profile, 8 ROI targets
+spread around the board). Keys: measure_ms_per_frame, baseline_ms_per_frame, measure_speedup."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[2]
+N_FRAMES = 60
+
+
+def _frames():
+    from aerodisp.capture.sim import SimSource
+    from aerodisp.config import read_toml
+    from aerodisp.sim.scenario import scenario_from_table
+
+    path = ROOT / "hw/scenarios/table3_4_uav_3c.toml"
+    table = read_toml(path)
+    table["render"] = {**table.get("render", {}), "rolling_shutter": False}  # the OV9782 is global shutter
+    sc = scenario_from_table(table, path, camera=ROOT / "hw/cameras/oak-d-pro-ov9782-1280x800.toml")
+    base = sc.rois[0]
+    spots = [(110.0, 0.0), (110.0, 110.0), (110.0, -110.0), (0.0, 140.0), (0.0, -140.0),
+             (-230.0, 100.0), (-230.0, -100.0), (200.0, 60.0)]
+    rois = tuple(dataclasses.replace(base, name=f"t{i}", rest_mm=(x, y, base.rest_mm[2]))
+                 for i, (x, y) in enumerate(spots))
+    sc = dataclasses.replace(sc, rois=rois, fps=60.0)
+    src = SimSource(sc, realtime=False, epoch_ns=10**12, duration_s=N_FRAMES / sc.fps)
+    return src.camera, src.targets_spec(), list(src.frames())
+
+
+def run() -> dict:
+    from aerodisp.config import MeasureConfig
+    from aerodisp.measure.baseline import full_frame_chain
+    from aerodisp.measure.detect import ColourPass
+    from aerodisp.measure.pipeline import Pipeline
+
+    cv2.setNumThreads(1)
+    cam, spec, frames = _frames()
+    pipe = Pipeline(cam, spec, MeasureConfig())
+    pipe.process(frames[0])  # acquisition (full frame) and one-time tables are not per-frame cost
+    costs = []
+    locked = 0
+    for f in frames[1:]:
+        t0 = time.perf_counter_ns()
+        m = pipe.process(f)
+        costs.append(time.perf_counter_ns() - t0)
+        locked += sum(s.lock == "locked" for s in m.targets)
+    a = cv2.getPerspectiveTransform(np.float32([[0, 0], [1279, 0], [1279, 799], [0, 799]]),
+                                    np.float32([[5, 3], [1270, 8], [1275, 795], [2, 790]]))
+    bounds = ColourPass().bounds
+    patches = [(int(s.u_px), int(s.v_px), 15) for s in m.targets if s.u_px is not None] + [(300, 400, 15)]
+    base = []
+    for f in frames[1:]:
+        t0 = time.perf_counter_ns()
+        full_frame_chain(f.rgb, cam.K, cam.D, a, (cam.width, cam.height), bounds, f.depth_mm, patches)
+        base.append(time.perf_counter_ns() - t0)
+    ms = float(np.median(costs)) / 1e6
+    ms_b = float(np.median(base)) / 1e6
+    return {"measure_ms_per_frame": round(ms, 4), "baseline_ms_per_frame": round(ms_b, 3),
+            "measure_speedup": round(ms_b / ms, 1),
+            "measure_lock_frac": round(locked / (len(frames[1:]) * len(spec.rois)), 3)}
+
+
+if __name__ == "__main__":
+    print(run())
