@@ -1,0 +1,40 @@
+"""`aerodisp measure` over a recorded frame folder: CSV shape, verbatim timestamps, a corrupt frame
+counted and given empty rows, bad targets.toml reported in one line."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+AERODISP = [sys.executable, "-m", "aerodisp"]
+
+
+def test_measure_folder_with_a_corrupt_png(tmp_path):
+    d = tmp_path / "clip"
+    r = subprocess.run([*AERODISP, "sim", "record", str(d), "--scenario",
+                        str(ROOT / "hw/scenarios/table3_4_uav_3c.toml"), "--duration", "0.5"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    lines = [ln for ln in (d / "rgb.txt").read_text().splitlines() if ln and not ln.startswith("#")]
+    bad = d / lines[5].split()[1]
+    bad.write_bytes(b"not a png")
+    out = tmp_path / "disp.csv"
+    r = subprocess.run([*AERODISP, "measure", str(d), "--out", str(out)], capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert f"{len(lines)} frames, 1 unreadable" in r.stdout
+    rows = out.read_text().splitlines()
+    assert rows[0] == "t_s,target,x_mm,y_mm,z_mm,valid"
+    assert len(rows) == 1 + len(lines)  # one target
+    assert [row.split(",")[0] for row in rows[1:]] == [ln.split()[0] for ln in lines]
+    assert rows[6].endswith(",,,,0")  # the unreadable frame: empty, not a guess
+    valid = [row for row in rows[1:] if row.endswith(",1")]
+    assert len(valid) == len(lines) - 1
+    assert "nan" not in out.read_text().lower()
+    (d / "targets.toml").write_text("[reference]\ndot_diameter_mm = 'x'\n")
+    r = subprocess.run([*AERODISP, "measure", str(d), "--out", str(out)], capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 2
+    assert "targets.toml" in r.stderr and len(r.stderr.strip().splitlines()) == 1
