@@ -286,6 +286,8 @@ def test_unsupported_and_not_addressed(rig):
     assert acks(msgs) == [(m2.MAV_CMD_REQUEST_MESSAGE, m2.MAV_RESULT_ACCEPTED)]
     c = rig.cam.counters
     assert (c.unsupported, c.ignored, c.acks["UNSUPPORTED"]) == (3, 2, 3)
+    st = rig.cam.stats()
+    assert (st["commands"], st["unsupported"], st["ignored"], st["acks"]) == (4, 3, 2, {"UNSUPPORTED": 3, "ACCEPTED": 1})
 
 
 @pytest.mark.parametrize("command,params", [

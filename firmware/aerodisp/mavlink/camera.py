@@ -161,6 +161,14 @@ class CameraComponent:
                     and t_mono_ns - self._t_last_status_ns >= NS_PER_S / self._status_hz):
                 self._send_capture_status(t_mono_ns)
 
+    def stats(self) -> dict[str, Any]:
+        """Counters for health and the log: commands taken, ACKs by result, malformed, ignored."""
+        with self._lock:
+            c = self.counters
+            return {"commands": c.commands, "malformed": c.malformed, "unsupported": c.unsupported,
+                    "ignored": c.ignored, "acks": dict(c.acks), "texts_dropped": self.texts.dropped,
+                    "bytes_sent": dict(self.sender.bytes_sent)}
+
     # ------------------------------------------------------------------ commands
     def _addressed(self, msg: Any, command: int) -> bool:
         if msg.target_system not in (0, self.system_id):
