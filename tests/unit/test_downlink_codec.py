@@ -118,3 +118,41 @@ def test_mixed_and_missing_parts():
         codec.decode([a[0], b[1]])
     with pytest.raises(codec.CodecError, match="part 0"):
         codec.decode([a[1]])
+
+
+def test_fuzz_decoder_never_raises_anything_but_codec_errors():
+    """Bit flips, truncations and random bytes in our payload type: decode raises CodecError or
+    returns a Summary; the ground decoder (fed real TUNNEL messages) counts and carries on."""
+    from aerodisp.ground.decode import GroundDecoder
+    from aerodisp.mavlink import mavlink2 as m2
+
+    rnd = random.Random(99)
+    good = codec.encode(random_summary(rnd, 8), seq=5) + codec.encode_names([f"n{i}" for i in range(8)], seq=5)
+    outcomes = {"summary": 0, "names": 0, "error": 0}
+    enc = m2.MAVLink(None, 1, 191)
+    parser = m2.MAVLink(None)
+    dec = GroundDecoder()
+    for i in range(3000):
+        p = bytearray(rnd.choice(good))
+        op = i % 3
+        if op == 0:
+            p[rnd.randrange(len(p))] ^= 1 << rnd.randrange(8)
+        elif op == 1:
+            p = p[: rnd.randrange(1, len(p))]
+        else:
+            p = bytearray(rnd.getrandbits(8) for _ in range(rnd.randint(1, 128)))
+        try:
+            if p[0] == codec.MAGIC_NAMES:
+                codec.decode_names([bytes(p)])
+                outcomes["names"] += 1
+            else:
+                assert isinstance(codec.decode([bytes(p)]), Summary)
+                outcomes["summary"] += 1
+        except codec.CodecError:
+            outcomes["error"] += 1
+        body = list(p) + [0] * (128 - len(p))
+        length = rnd.choice([len(p), 0, 200])  # payload_length itself may lie
+        msg = parser.decode(bytearray(enc.tunnel_encode(0, 0, codec.PAYLOAD_TYPE, min(length, 255), body).pack(enc)))
+        dec.feed(msg, i)
+    assert min(outcomes.values()) > 0
+    assert sum(dec.errors.values()) > 0
