@@ -68,8 +68,8 @@ class _Ground(threading.Thread):
 
 
 def _read_mcap(path: Path) -> tuple[Counter, list[dict]]:
-    from mcap.stream_reader import StreamReader
     from mcap.records import Channel, Message
+    from mcap.stream_reader import StreamReader
 
     topics: dict[int, str] = {}
     counts: Counter = Counter()

@@ -1,0 +1,40 @@
+"""`aerodisp process`: offloaded logs (or a displacement CSV) -> 3C series, modal figures, plots, report."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("process", help="post-process logs or a displacement CSV: frequencies, damping, plots, report",
+                       description="INPUT is a log segment folder, a folder of segments, an .mcap file, or a "
+                                   "displacements.csv from `aerodisp measure` / `aerodisp logs export`.")
+    p.add_argument("input", help="segment folder, .mcap file or displacements.csv")
+    p.add_argument("--out", help="report folder (default: <input>-report)")
+    p.add_argument("--no-plots", action="store_true", help="figures only, no PNGs (faster)")
+    p.set_defaults(func=_process)
+
+
+def _process(args: argparse.Namespace) -> int:
+    from aerodisp.analysis.report import write_report
+    from aerodisp.analysis.series import SeriesError, load
+
+    src = Path(args.input)
+    try:
+        series = load(src)
+    except SeriesError as e:
+        print(f"aerodisp process: {e}", file=sys.stderr)
+        return 2
+    out = Path(args.out) if args.out else src.with_name(src.name.removesuffix(".csv") + "-report")
+    results = write_report(series, out, str(src), plots=not args.no_plots)
+    for r in results:
+        for a in r.axes:
+            extra = f" damping {a.damping:.4f} ({a.bursts} bursts)" if a.damping is not None else ""
+            acc = f" rmse {a.rmse_mm:.3f} mm" if a.rmse_mm is not None else ""
+            freq = f"{a.freq_hz:.4f} Hz" if a.freq_hz is not None else "-"
+            print(f"{r.target:>12s} {a.axis}: {a.kind:5s} {freq} amp {a.amp_mm or 0:.2f} mm"
+                  f" coverage {a.coverage:.1%}{extra}{acc}")
+    print(f"report: {out / 'report.html'}")
+    return 0

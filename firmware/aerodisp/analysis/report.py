@@ -1,0 +1,218 @@
+"""Post-processing: 3C displacement series -> modal figures, accuracy against truth, plots, a report.
+
+Per target and axis: RMS and zero-to-peak amplitude; the dominant frequency (interpolated PSD peak,
+refined by a least-squares sine fit); and where the motion is a free decay (the envelope falls by
+more than half within a burst), each burst is fitted with a damped sinusoid (least squares: damped
+frequency and damping ratio) and the bursts are averaged, as the report averaged its three flicks.
+The report's own Morlet-wavelet ridge method runs beside it for comparison: on short, strongly
+damped bursts its ridge is biased low in frequency by the wavelet's time spread, which the direct
+fit does not suffer. When ground truth is present (simulated
+rig), the RMSE after removing a constant offset.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy.signal import find_peaks, hilbert, welch
+
+from aerodisp.analysis import identify
+from aerodisp.analysis.series import AXES, Series
+
+MIN_SAMPLES = 32
+DECAY_DROP = 0.5  # envelope falling below this fraction of its burst peak marks a free decay
+
+
+@dataclass
+class AxisResult:
+    axis: str
+    samples: int
+    coverage: float  # valid fraction of the frames
+    rms_mm: float | None = None
+    amp_mm: float | None = None  # zero-to-peak (sine fit, or the largest burst)
+    freq_hz: float | None = None
+    kind: str = "none"  # sine | decay | none
+    damping: float | None = None
+    bursts: int = 0
+    rmse_mm: float | None = None  # vs truth, constant offset removed
+    wavelet_freq_hz: float | None = None  # the report's Morlet-ridge method, for comparison
+    wavelet_damping: float | None = None
+
+
+@dataclass
+class TargetResult:
+    target: str
+    fs_hz: float
+    duration_s: float
+    axes: list[AxisResult] = field(default_factory=list)
+
+
+def _bursts(t: np.ndarray, y: np.ndarray, f_hz: float) -> list[tuple[int, int]]:
+    """Index spans of free-decay bursts: from each envelope peak to just before the next one."""
+    env = np.abs(hilbert(y - np.median(y)))
+    dt = float(np.median(np.diff(t)))
+    smooth = max(1, int(round(1.0 / (f_hz * dt))))
+    env = np.convolve(env, np.ones(smooth) / smooth, mode="same")
+    peaks, _ = find_peaks(env, prominence=0.4 * env.max(), distance=max(1, int(1.0 / dt)))
+    spans = []
+    for i, p in enumerate(peaks):
+        end = len(y)
+        if i + 1 < len(peaks):  # stop where the next burst starts rising out of the quiet
+            q = peaks[i + 1]
+            quiet = np.flatnonzero(env[p:q] < 0.25 * env[q])
+            end = p + int(quiet[-1]) if len(quiet) else q
+        seg = env[p:end]
+        n = len(seg)
+        if n < 16 or n * dt * f_hz < 4:
+            continue
+        # a decay: the envelope's tail is well below its head (a sine's envelope stays flat)
+        if seg[int(0.7 * n):].mean() < DECAY_DROP * seg[: max(2, n // 10)].mean():
+            spans.append((int(p), int(end)))
+    return spans
+
+
+def identify_axis(t: np.ndarray, y: np.ndarray, n_frames: int, name: str) -> AxisResult:
+    r = AxisResult(name, len(y), len(y) / max(n_frames, 1))
+    if len(y) < MIN_SAMPLES:
+        return r
+    yd = y - y.mean()
+    r.rms_mm = float(np.sqrt(np.mean(yd ** 2)))
+    if r.rms_mm < 1e-6:
+        return r
+    f0 = identify.psd_peak_hz(t, y, f_min_hz=2.0 / (t[-1] - t[0]))
+    spans = _bursts(t, y, f0)
+    if spans:
+        fits, wavelet = [], []
+        for a, b in spans:
+            try:
+                fits.append(identify.damped_fit(t[a:b], y[a:b], f0))
+                wavelet.append(identify.morlet_free_decay(t[a:b], y[a:b], f0))
+            except (ValueError, np.linalg.LinAlgError):
+                continue
+        fits = [f for f in fits if math.isfinite(f.freq_hz) and 0 < f.damping < 1]
+        if fits:
+            r.kind = "decay"
+            r.bursts = len(fits)
+            r.freq_hz = float(np.mean([f.freq_hz for f in fits]))
+            r.damping = float(np.mean([f.damping for f in fits]))
+            r.amp_mm = float(max(f.amp for f in fits))
+            ok = [w for w in wavelet if math.isfinite(w.freq_hz) and 0 < w.damping < 1]
+            if ok:
+                r.wavelet_freq_hz = float(np.mean([w.freq_hz for w in ok]))
+                r.wavelet_damping = float(np.mean([w.damping for w in ok]))
+            return r
+    fit = identify.sine_fit(t, y, f0)
+    r.kind, r.freq_hz, r.amp_mm = "sine", fit.freq_hz, fit.amp
+    return r
+
+
+def analyse(s: Series) -> TargetResult:
+    n = len(s.t_s)
+    res = TargetResult(s.target, round(s.fs_hz, 3), float(s.t_s[-1] - s.t_s[0]) if n else 0.0)
+    for k, name in enumerate(AXES):
+        t, y = s.axis(k)
+        ar = identify_axis(t, y, n, name)
+        if s.truth_mm is not None and len(y) >= 2:
+            ok = np.isfinite(s.xyz_mm[:, k]) & np.isfinite(s.truth_mm[:, k])
+            err = s.xyz_mm[ok, k] - s.truth_mm[ok, k]
+            if len(err):
+                ar.rmse_mm = float(np.sqrt(np.mean((err - err.mean()) ** 2)))
+        res.axes.append(ar)
+    return res
+
+
+# ------------------------------------------------------------------------------------ plots
+
+
+def _plots(s: Series, res: TargetResult, out: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    paths = []
+    fig, axs = plt.subplots(3, 1, figsize=(10, 7), sharex=True)
+    t0 = s.t_s[0]
+    for k, ax in enumerate(axs):
+        ax.plot(s.t_s - t0, s.xyz_mm[:, k], lw=0.8, label="measured")
+        if s.truth_mm is not None:
+            off = np.nanmean(s.xyz_mm[:, k] - s.truth_mm[:, k])
+            ax.plot(s.t_s - t0, s.truth_mm[:, k] + off, lw=0.8, ls="--", label="truth")
+        ax.set_ylabel(f"{AXES[k]} [mm]")
+        ax.grid(alpha=0.3)
+    axs[0].legend(loc="upper right")
+    axs[-1].set_xlabel("time [s]")
+    fig.suptitle(f"{s.target}: 3C displacement (board frame)")
+    fig.tight_layout()
+    p = out / f"{s.target}_displacement.png"
+    fig.savefig(p, dpi=90)
+    plt.close(fig)
+    paths.append(p)
+
+    fig, ax = plt.subplots(figsize=(10, 4))
+    for k in range(3):
+        t, y = s.axis(k)
+        if len(y) < MIN_SAMPLES:
+            continue
+        fs = 1.0 / float(np.median(np.diff(t)))
+        yu = np.interp(np.arange(t[0], t[-1], 1 / fs), t, y)
+        f, pxx = welch(yu - yu.mean(), fs=fs, nperseg=min(len(yu), int(fs * 16)))
+        ax.semilogy(f, pxx + 1e-12, lw=0.9, label=AXES[k])
+    ax.set_xlim(0, min(10.0, ax.get_xlim()[1]))
+    ax.set_xlabel("frequency [Hz]")
+    ax.set_ylabel("PSD [mm²/Hz]")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    p = out / f"{s.target}_psd.png"
+    fig.savefig(p, dpi=90)
+    plt.close(fig)
+    paths.append(p)
+    return paths
+
+
+def _table(results: list[TargetResult]) -> list[list[str]]:
+    def f(v, fmt):
+        return "-" if v is None else format(v, fmt)
+
+    rows = [["target", "axis", "coverage", "kind", "freq [Hz]", "amp [mm]", "damping", "RMS [mm]", "RMSE vs truth [mm]"]]
+    for r in results:
+        for a in r.axes:
+            rows.append([r.target, a.axis, f"{a.coverage:.1%}", a.kind + (f" x{a.bursts}" if a.bursts else ""),
+                         f(a.freq_hz, ".4f"), f(a.amp_mm, ".2f"), f(a.damping, ".4f"), f(a.rms_mm, ".2f"),
+                         f(a.rmse_mm, ".3f")])
+    return rows
+
+
+def write_report(series: dict[str, Series], out: Path, source: str, plots: bool = True) -> list[TargetResult]:
+    out.mkdir(parents=True, exist_ok=True)
+    results = [analyse(s) for s in series.values()]
+    (out / "results.json").write_text(json.dumps({"source": source, "targets": [asdict(r) for r in results]},
+                                                 indent=2) + "\n")
+    images = [p for s, r in zip(series.values(), results, strict=True) for p in (_plots(s, r, out) if plots else [])]
+    rows = _table(results)
+    md = [f"# aerodisp report\n\nSource: `{source}`\n", "| " + " | ".join(rows[0]) + " |",
+          "|" + "---|" * len(rows[0])]
+    md += ["| " + " | ".join(r) + " |" for r in rows[1:]]
+    md += ["", "Frequencies: interpolated PSD peak refined by a sine fit; free decays: Morlet-wavelet ridge "
+               "(damped frequency from the phase slope, damping from the log-amplitude slope), averaged over bursts. "
+               "Amplitudes are zero-to-peak. RMSE after removing a constant offset.", ""]
+    md += [f"![{p.stem}]({p.name})" for p in images]
+    (out / "report.md").write_text("\n".join(md) + "\n")
+    cells = "".join("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in r) + "</tr>" for r in rows[1:])
+    head = "".join(f"<th>{html.escape(c)}</th>" for c in rows[0])
+    imgs = "".join(f'<figure><img alt="{p.stem}" src="data:image/png;base64,'
+                   f'{base64.b64encode(p.read_bytes()).decode()}"><figcaption>{p.stem}</figcaption></figure>'
+                   for p in images)
+    (out / "report.html").write_text(
+        f"<!doctype html><meta charset=utf-8><title>aerodisp report</title><style>body{{font:14px sans-serif;"
+        f"margin:2em}}table{{border-collapse:collapse}}td,th{{border:1px solid #ccc;padding:3px 8px}}"
+        f"img{{max-width:100%}}</style><h1>aerodisp report</h1><p>Source: <code>{html.escape(source)}</code></p>"
+        f"<table><tr>{head}</tr>{cells}</table>{imgs}\n")
+    return results
