@@ -10,6 +10,8 @@ dropped frames leave gaps, as depthai's do.
 
 from __future__ import annotations
 
+import itertools
+import math
 import time
 from collections.abc import Iterator
 
@@ -33,7 +35,7 @@ class SimSource:
         self.camera = scenario.camera.rgb
         self.fps = scenario.fps
         self.duration_s = scenario.duration_s if duration_s is None else float(duration_s)
-        if self.duration_s <= 0:
+        if not self.duration_s > 0:
             raise CaptureError(f"sim: duration must be > 0 s, got {self.duration_s}")
         self.epoch_ns = now_ns() if epoch_ns is None else int(epoch_ns)
         self._closed = False
@@ -44,7 +46,10 @@ class SimSource:
         return dict(self._stats)
 
     @property
-    def n_frames(self) -> int:
+    def n_frames(self) -> int | None:
+        """Frames in the run; None when endless (duration_s = inf, for live runs)."""
+        if math.isinf(self.duration_s):
+            return None
         return int(np.floor(self.duration_s * self.fps + 1e-9))
 
     def close(self) -> None:
@@ -62,7 +67,8 @@ class SimSource:
 
     def frames(self) -> Iterator[Frame]:
         period_ns = NS_PER_S / self.fps
-        for k in range(self.n_frames):
+        n = self.n_frames
+        for k in itertools.count() if n is None else range(n):
             if self._closed:
                 return
             t_s = self.capture_time_s(k)

@@ -145,7 +145,7 @@ class Renderer:
             f += w * cv2.resize(base, (n, n), interpolation=cv2.INTER_CUBIC)
         f /= max(1e-6, float(f.std()))
         refl = np.clip(rp.ground_reflectance * (1.0 + rp.ground_texture * f), 0.0, 1.0)
-        tint = np.array([0.95, 1.0, 1.04], np.float32)
+        tint = np.array([1.03, 1.0, 0.97], np.float32)  # cool grey (BGR): no redness on the deck
         tex = refl[..., None] * tint * self.illum_dn
         # The reference board (white) lies in the deck plane; its dots are drawn analytically per frame.
         ref = self.sc.reference
@@ -241,7 +241,7 @@ class Renderer:
         for oc, centre, plane in self.occluders:
             if oc.active(t_s):
                 self._draw(img, depth_true, invalid, t_s, lambda ts, c=centre: np.broadcast_to(c, (len(ts), 3)),
-                           plane)
+                           plane, shadows=self.sc.render.depth_shadows)
         targets = self.target_positions_mm(np.array([t_s]))[:, 0, :] if self.sc.rois else np.zeros((0, 3))
         if depth_true is not None:
             for hole in self.sc.depth_holes:
@@ -313,11 +313,7 @@ class Renderer:
             ts = t_s + e
         ts = np.append(ts, t_s)
         rr, cc = self._poses(ts)
-        hs = plane_homographies(rr, cc, pos_fn(ts), plane.basis)[:, :, :, None, None]
-        w = hs[:, 2, 0] * rx + hs[:, 2, 1] * ry + hs[:, 2, 2]
-        inv = 1.0 / np.where(np.abs(w) > 1e-12, w, 1e-12)
-        a = (hs[:, 0, 0] * rx + hs[:, 0, 1] * ry + hs[:, 0, 2]) * inv
-        b = (hs[:, 1, 0] * rx + hs[:, 1, 1] * ry + hs[:, 1, 2]) * inv
+        a, b, inv = _apply_h(plane_homographies(rr, cc, pos_fn(ts), plane.basis), rx, ry)
         a_mid, b_mid = a[-1], b[-1]
         a, b = a[:-1], b[:-1]
         if rs:
@@ -342,6 +338,7 @@ class Renderer:
             dz = depth_true[v0:v1, u0:u1]
             z_obj = np.where(inside, z_obj, np.inf).astype(np.float32)
             near = inside & (z_obj < dz)
+            invalid[v0:v1, u0:u1] &= ~near  # a nearer surface hides the shadows cast on what is behind it
             if shadows and near.any() and (~inside).any():
                 z_far = float(np.median(dz[~inside]))
                 z_near = float(np.median(z_obj[near]))
@@ -362,8 +359,9 @@ class Renderer:
         if win is None:
             return
         u0, v0, u1, v1 = win
-        a, b = self._ab(self.rx[v0:v1, u0:u1], self.ry[v0:v1, u0:u1], r, c, targets_mm[i], plane.basis)
-        invalid[v0:v1, u0:u1] |= (np.abs(a) <= half[0]) & (np.abs(b) <= half[1])
+        hs = plane_homographies(r[None], c[None], targets_mm[i][None], plane.basis)
+        a, b, _ = _apply_h(hs, self.rx[v0:v1, u0:u1], self.ry[v0:v1, u0:u1])
+        invalid[v0:v1, u0:u1] |= (np.abs(a[0]) <= half[0]) & (np.abs(b[0]) <= half[1])
 
     def _expose(self, img: np.ndarray, t_s: float, g: np.random.Generator) -> np.ndarray:
         gain = self.brightness_gain(t_s)
@@ -375,6 +373,14 @@ class Renderer:
         cv2.accumulateProduct(self.noise_bank[k][oy:oy + self.h, ox:ox + self.w], sigma, img)
         cv2.max(img, 0.0, dst=img)
         return cv2.convertScaleAbs(img)
+
+
+def _apply_h(hs: np.ndarray, rx: np.ndarray, ry: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """N homographies applied to a window of rays: (N,h,w) in-plane a, b (mm) and 1/w (depth = (n.d) / w)."""
+    h = hs[:, :, :, None, None]
+    w = h[:, 2, 0] * rx + h[:, 2, 1] * ry + h[:, 2, 2]
+    inv = 1.0 / np.where(np.abs(w) > 1e-12, w, 1e-12)
+    return (h[:, 0, 0] * rx + h[:, 0, 1] * ry + h[:, 0, 2]) * inv, (h[:, 1, 0] * rx + h[:, 1, 1] * ry + h[:, 1, 2]) * inv, inv
 
 
 def _grad_mag(x: np.ndarray) -> np.ndarray:

@@ -182,25 +182,36 @@ class Scenario:
     occlusions: tuple[OcclusionSpec, ...] = ()
     depth_holes: tuple[DepthHoleSpec, ...] = ()
     source: str = ""
-    camera_source: str = ""
+    camera_path: str = ""
 
     def with_camera(self, profile: CameraProfile, source: str = "") -> Scenario:
-        return dataclasses.replace(self, camera=profile, camera_source=source)
+        return dataclasses.replace(self, camera=profile, camera_path=source)
 
 
 def load_scenario(path: str | Path, camera: str | Path | None = None) -> Scenario:
-    """Load and validate a scenario; `camera` overrides the profile it names."""
+    """Load and validate a scenario file; `camera` (a profile path) overrides the one it names."""
     p = Path(path)
-    f = load_dataclass(ScenarioFile, read_toml(p), p)
-    base = p.parent
-    cam_path = Path(camera) if camera is not None else base / f.camera
-    profile = load_camera_profile(cam_path)
+    return scenario_from_table(read_toml(p), p, camera=camera)
+
+
+def scenario_from_table(table: dict, src: str | Path = "<scenario>", camera: str | Path | CameraProfile | None = None,
+                        base_dir: str | Path | None = None) -> Scenario:
+    """A scenario from an already-parsed TOML table (tests and tools build scenarios in code this way).
+    Paths in it are relative to base_dir (default: the folder of src); `camera` may be a profile object."""
+    src_p = Path(src)
+    f = load_dataclass(ScenarioFile, table, src_p)
+    base = Path(base_dir) if base_dir is not None else src_p.parent
+    if isinstance(camera, CameraProfile):
+        profile, cam_path = camera, Path(f"<{camera.name}>")
+    else:
+        cam_path = Path(camera) if camera is not None else base / f.camera
+        profile = load_camera_profile(cam_path)
     if f.mount is not None and f.mount_file:
-        raise ConfigError(f"{p}: mount_file: give either mount_file or a [mount] table, not both")
+        raise ConfigError(f"{src_p}: mount_file: give either mount_file or a [mount] table, not both")
     mount = f.mount or (load_file(MountParams, base / f.mount_file) if f.mount_file else MountParams())
-    _validate(f, profile, p, cam_path)
+    _validate(f, profile, src_p, cam_path)
     return Scenario(f.name, profile, f.fps, f.duration_s, f.seed, f.uav, mount, f.reference, f.roi, f.render,
-                    f.occlusion, f.depth_hole, str(p), str(cam_path))
+                    f.occlusion, f.depth_hole, str(src_p), str(cam_path))
 
 
 def _validate(f: ScenarioFile, cam: CameraProfile, src: Path, cam_path: Path) -> None:

@@ -1,0 +1,326 @@
+"""Frame folders (TUM RGB-D convention): the writer (`aerodisp sim record`) and the reader (replay).
+
+    DIR/rgb.txt, DIR/depth.txt   `<timestamp_s> <relative path>` per line, `#` starts a comment; the
+                                 timestamp is the capture instant (mid-exposure, middle row) in s on
+                                 one monotonic clock
+    DIR/rgb/*.png                8-bit colour, as captured (distorted)
+    DIR/depth/*.png              16-bit, same grid/intrinsics as rgb; value * depth_unit_mm = depth
+                                 along the optical axis; 0 = no depth
+    DIR/rig.json                 {"rgb": {width, height, fx, fy, cx, cy, dist: [k1,k2,p1,p2,k3]},
+                                  "depth_unit_mm": 0.2}
+    DIR/targets.toml             reference board and ROI targets (measure/targets.py parses it)
+    DIR/truth.csv                sim only: t_s,target,x_mm,y_mm,z_mm (absolute, board frame), with
+                                 the rgb.txt timestamps verbatim
+    DIR/camera.csv               sim only: t_s,x_mm,y_mm,z_mm,qw,qx,qy,qz (camera in the board frame)
+
+Each RGB frame is paired with the nearest depth frame within half an RGB frame period; unpaired
+frames come with depth_mm None and are counted. Unreadable images are skipped (RGB) or yield no
+depth (depth), counted in stats["unreadable"] and listed in `unreadable_files`. Format mistakes
+raise FolderError, one line naming the file and line.
+"""
+
+from __future__ import annotations
+
+import bisect
+import json
+import re
+from collections.abc import Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from aerodisp.capture.base import CaptureError, Frame
+from aerodisp.config import ConfigError
+from aerodisp.measure.camera import CameraModel
+
+DEFAULT_DEPTH_UNIT_MM = 0.2  # TUM's 5000 per metre
+_TS_RE = re.compile(r"^\d+(\.\d+)?$")
+_PNG_FAST = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE]
+
+
+class FolderError(CaptureError, ConfigError):
+    """A frame folder that does not follow the format; the message names the file (and line)."""
+
+
+def format_ts(t_ns: int) -> str:
+    """Nanoseconds -> the TUM text form, seconds with 6 decimals (rounded to the microsecond)."""
+    us = (int(t_ns) + 500) // 1000
+    return f"{us // 1_000_000}.{us % 1_000_000:06d}"
+
+
+def parse_ts_ns(text: str) -> int:
+    """The exact ns value of a decimal seconds string (no float rounding)."""
+    whole, _, frac = text.partition(".")
+    return int(whole) * 1_000_000_000 + int((frac + "000000000")[:9])
+
+
+# ---------------------------------------------------------------------------------------------
+# Writer
+
+
+class FolderWriter:
+    """Writes frames into DIR in the frame-folder format. PNG encoding runs on two worker threads
+    (OpenCV releases the GIL), the index files are written in frame order by the caller's thread."""
+
+    def __init__(self, path: str | Path, camera: CameraModel, depth_unit_mm: float = DEFAULT_DEPTH_UNIT_MM,
+                 targets_toml: str | None = None):
+        self.root = Path(path)
+        (self.root / "rgb").mkdir(parents=True, exist_ok=True)
+        (self.root / "depth").mkdir(exist_ok=True)
+        self.depth_unit_mm = float(depth_unit_mm)
+        rig = {"rgb": {"width": camera.width, "height": camera.height, "fx": camera.fx, "fy": camera.fy,
+                       "cx": camera.cx, "cy": camera.cy, "dist": list(camera.dist)},
+               "depth_unit_mm": self.depth_unit_mm}
+        (self.root / "rig.json").write_text(json.dumps(rig, indent=2) + "\n")
+        if targets_toml is not None:
+            (self.root / "targets.toml").write_text(targets_toml)
+        self._rgb_txt = (self.root / "rgb.txt").open("w")
+        self._depth_txt = (self.root / "depth.txt").open("w")
+        for f, what in ((self._rgb_txt, "color"), (self._depth_txt, "depth")):
+            f.write(f"# {what} images\n# timestamp filename\n")
+        self._truth = None
+        self._cams = None
+        self._pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="png")
+        self._pending: list[Future] = []
+        self.frames = 0
+
+    def write(self, frame: Frame) -> str:
+        """Queue one frame; returns its timestamp text (as in rgb.txt and truth.csv)."""
+        ts = format_ts(frame.t_mono_ns)
+        rel = f"rgb/{ts}.png"
+        self._submit(self.root / rel, frame.rgb)
+        self._rgb_txt.write(f"{ts} {rel}\n")
+        if frame.depth_mm is not None:
+            t_d = format_ts(frame.t_mono_ns + (frame.depth_skew_ns or 0))
+            rel_d = f"depth/{t_d}.png"
+            self._submit(self.root / rel_d, depth_to_png(frame.depth_mm, self.depth_unit_mm))
+            self._depth_txt.write(f"{t_d} {rel_d}\n")
+        truth = frame.extra.get("truth")
+        if truth is not None:
+            self._write_truth(ts, truth)
+        self.frames += 1
+        return ts
+
+    def _submit(self, path: Path, img: np.ndarray) -> None:
+        still = []
+        for f in self._pending:
+            if f.done():
+                f.result()  # a failed write raises here, on the caller's thread
+            else:
+                still.append(f)
+        self._pending = still
+        if len(self._pending) > 8:  # bound the memory held by queued frames
+            self._pending.pop(0).result()
+        self._pending.append(self._pool.submit(_imwrite, path, img))
+
+    def _write_truth(self, ts: str, truth) -> None:
+        if self._truth is None:
+            self._truth = (self.root / "truth.csv").open("w")
+            self._truth.write("t_s,target,x_mm,y_mm,z_mm\n")
+            self._cams = (self.root / "camera.csv").open("w")
+            self._cams.write("t_s,x_mm,y_mm,z_mm,qw,qx,qy,qz\n")
+        for tg in truth.targets:
+            self._truth.write(f"{ts},{tg.name},{tg.x_mm:.6f},{tg.y_mm:.6f},{tg.z_mm:.6f}\n")
+        p, q = truth.cam_pos_board_mm, truth.cam_q_board_wxyz
+        self._cams.write(f"{ts},{p[0]:.6f},{p[1]:.6f},{p[2]:.6f},{q[0]:.9f},{q[1]:.9f},{q[2]:.9f},{q[3]:.9f}\n")
+
+    def close(self) -> None:
+        for f in self._pending:
+            f.result()
+        self._pool.shutdown(wait=True)
+        for f in (self._rgb_txt, self._depth_txt, self._truth, self._cams):
+            if f is not None:
+                f.close()
+
+    def __enter__(self) -> FolderWriter:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _imwrite(path: Path, img: np.ndarray) -> None:
+    if not cv2.imwrite(str(path), img, _PNG_FAST):
+        raise CaptureError(f"{path}: cannot write PNG")
+
+
+def depth_to_png(depth_mm: np.ndarray, unit_mm: float) -> np.ndarray:
+    """float mm -> uint16 counts; depth that does not fit 16 bits, or NaN, becomes 0 (no depth)."""
+    q = np.rint(np.nan_to_num(depth_mm, nan=0.0, posinf=0.0) / unit_mm)
+    q[(q < 0) | (q > 65535)] = 0
+    return q.astype(np.uint16)
+
+
+# ---------------------------------------------------------------------------------------------
+# Reader
+
+
+def _read_index(path: Path) -> list[tuple[int, str, str, int]]:
+    """[(t_ns, t_text, relative path, line number)], validated; missing file -> FolderError."""
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise FolderError(f"{path}: file not found") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise FolderError(f"{path}: cannot read: {e}") from None
+    out: list[tuple[int, str, str, int]] = []
+    for i, line in enumerate(text.splitlines(), 1):
+        body = line.split("#", 1)[0].strip()
+        if not body:
+            continue
+        parts = body.split()
+        if len(parts) != 2:
+            raise FolderError(f"{path}:{i}: expected '<timestamp_s> <path>', got {body!r}")
+        ts, rel = parts
+        if not _TS_RE.match(ts):
+            raise FolderError(f"{path}:{i}: bad timestamp {ts!r} (expected seconds, e.g. 1000.016667)")
+        t_ns = parse_ts_ns(ts)
+        if out and t_ns <= out[-1][0]:
+            raise FolderError(f"{path}:{i}: timestamp {ts} is not after the previous one ({out[-1][1]})")
+        out.append((t_ns, ts, rel, i))
+    return out
+
+
+def read_rig(path: Path) -> tuple[CameraModel, float]:
+    try:
+        rig = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise FolderError(f"{path}: file not found") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise FolderError(f"{path}: cannot read: {e}") from None
+    except json.JSONDecodeError as e:
+        raise FolderError(f"{path}:{e.lineno}: not valid JSON: {e.msg}") from None
+    if not isinstance(rig, dict) or not isinstance(rig.get("rgb"), dict):
+        raise FolderError(f"{path}: rgb: missing or not an object")
+    rgb = rig["rgb"]
+    vals = {}
+    for key in ("width", "height", "fx", "fy", "cx", "cy"):
+        v = rgb.get(key)
+        if v is None:
+            raise FolderError(f"{path}: rgb.{key}: missing")
+        if isinstance(v, bool) or not isinstance(v, int | float):
+            raise FolderError(f"{path}: rgb.{key}: must be a number, got {v!r}")
+        vals[key] = v
+    for key in ("width", "height"):
+        if not isinstance(vals[key], int) or vals[key] < 1:
+            raise FolderError(f"{path}: rgb.{key}: must be a positive integer, got {vals[key]!r}")
+    for key in ("fx", "fy"):
+        if vals[key] <= 0:
+            raise FolderError(f"{path}: rgb.{key}: must be > 0, got {vals[key]!r}")
+    dist = rgb.get("dist", [0.0] * 5)
+    if not (isinstance(dist, list) and len(dist) == 5 and all(isinstance(d, int | float) and not isinstance(d, bool)
+                                                              for d in dist)):
+        raise FolderError(f"{path}: rgb.dist: must be 5 numbers [k1, k2, p1, p2, k3], got {dist!r}")
+    unit = rig.get("depth_unit_mm", DEFAULT_DEPTH_UNIT_MM)
+    if isinstance(unit, bool) or not isinstance(unit, int | float) or unit <= 0:
+        raise FolderError(f"{path}: depth_unit_mm: must be a number > 0, got {unit!r}")
+    cam = CameraModel(vals["width"], vals["height"], float(vals["fx"]), float(vals["fy"]), float(vals["cx"]),
+                      float(vals["cy"]), tuple(float(d) for d in dist))
+    return cam, float(unit)
+
+
+class FolderSource:
+    """Replays a frame folder as a FrameSource, in rgb.txt order."""
+
+    def __init__(self, path: str | Path):
+        self.root = Path(path)
+        if not self.root.is_dir():
+            raise FolderError(f"{self.root}: not a directory")
+        self.camera, self.depth_unit_mm = read_rig(self.root / "rig.json")
+        self.rgb_index = _read_index(self.root / "rgb.txt")
+        depth_txt = self.root / "depth.txt"
+        self.depth_index = _read_index(depth_txt) if depth_txt.exists() else []
+        self.pairs = self._pair()
+        self.unreadable_files: list[str] = []
+        self._closed = False
+        self._stats = {"frames": 0, "dropped": 0, "unpaired": 0, "unreadable": 0}
+
+    @property
+    def stats(self) -> dict[str, int]:
+        return dict(self._stats)
+
+    @property
+    def targets_path(self) -> Path:
+        return self.root / "targets.toml"
+
+    @property
+    def truth_path(self) -> Path:
+        return self.root / "truth.csv"
+
+    def __len__(self) -> int:
+        return len(self.rgb_index)
+
+    def _pair(self) -> list[int | None]:
+        """Index of the depth frame paired with each RGB frame (nearest, within half an RGB period)."""
+        t_rgb = np.array([e[0] for e in self.rgb_index], dtype=np.int64)
+        t_d = [e[0] for e in self.depth_index]
+        period_ns = float(np.median(np.diff(t_rgb))) if len(t_rgb) > 1 else 1e9 / 30.0
+        out: list[int | None] = []
+        for t in t_rgb:
+            j = bisect.bisect_left(t_d, int(t))
+            best = None
+            for k in (j - 1, j):
+                if 0 <= k < len(t_d) and abs(t_d[k] - t) <= period_ns / 2 and (
+                        best is None or abs(t_d[k] - t) < abs(t_d[best] - t)):
+                    best = k
+            out.append(best)
+        return out
+
+    def close(self) -> None:
+        self._closed = True
+
+    def _bad(self, rel: str) -> None:
+        self._stats["unreadable"] += 1
+        self.unreadable_files.append(rel)
+
+    def frames(self) -> Iterator[Frame]:
+        w, h = self.camera.width, self.camera.height
+        for seq, ((t_ns, ts, rel, _line), j) in enumerate(zip(self.rgb_index, self.pairs, strict=True)):
+            if self._closed:
+                return
+            rgb = cv2.imread(str(self.root / rel), cv2.IMREAD_COLOR)
+            if rgb is None or rgb.shape[:2] != (h, w):
+                self._bad(rel)
+                continue
+            depth = None
+            skew = None
+            if j is None:
+                self._stats["unpaired"] += 1
+            else:
+                t_d, _ts_d, rel_d, _ = self.depth_index[j]
+                raw = cv2.imread(str(self.root / rel_d), cv2.IMREAD_UNCHANGED)
+                if raw is None or raw.dtype != np.uint16 or raw.shape != (h, w):
+                    self._bad(rel_d)
+                else:
+                    depth = raw.astype(np.float32)
+                    depth *= np.float32(self.depth_unit_mm)
+                    skew = t_d - t_ns
+            self._stats["frames"] += 1
+            yield Frame(rgb, depth, t_ns, seq, self.camera, depth_skew_ns=skew,
+                        extra={"t_text": ts, "rgb_path": rel})
+
+
+def read_truth_csv(path: str | Path) -> dict[str, np.ndarray]:
+    """truth.csv -> {target: (N,4) array of t_s, x_mm, y_mm, z_mm} in file order."""
+    p = Path(path)
+    try:
+        lines = p.read_text().splitlines()
+    except FileNotFoundError:
+        raise FolderError(f"{p}: file not found") from None
+    if not lines or lines[0].strip() != "t_s,target,x_mm,y_mm,z_mm":
+        raise FolderError(f"{p}:1: expected header 't_s,target,x_mm,y_mm,z_mm'")
+    rows: dict[str, list[tuple[float, float, float, float]]] = {}
+    for i, line in enumerate(lines[1:], 2):
+        if not line.strip():
+            continue
+        parts = line.split(",")
+        try:
+            if len(parts) != 5:
+                raise ValueError
+            t, x, y, z = float(parts[0]), float(parts[2]), float(parts[3]), float(parts[4])
+        except ValueError:
+            raise FolderError(f"{p}:{i}: expected 't_s,target,x_mm,y_mm,z_mm', got {line!r}") from None
+        rows.setdefault(parts[1], []).append((t, x, y, z))
+    return {k: np.array(v) for k, v in rows.items()}

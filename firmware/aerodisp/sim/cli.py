@@ -1,0 +1,124 @@
+"""`aerodisp sim ...`: the simulated rig from the command line.
+
+    aerodisp sim record DIR --scenario FILE [--seed N] [--duration S] [--camera PROFILE] [--epoch-s T]
+    aerodisp sim render-one OUT.png --scenario FILE [--t S] [--depth-out D.png] [--seed N] [--camera PROFILE]
+    aerodisp sim info --scenario FILE [--camera PROFILE]
+    aerodisp sim autopilot ...      (sim/autopilot_cli.py, when present)
+
+Other modules add subcommands by appending `f(sim_subparsers)` to EXTRA_SIM_COMMANDS.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Callable
+
+EXTRA_SIM_COMMANDS: list[Callable] = []
+
+DEFAULT_EPOCH_S = 1000.0  # synthetic monotonic epoch of recorded folders
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("sim", help="simulated rig: record frame folders, render frames, autopilot")
+    sim_sub = p.add_subparsers(dest="sim_command", metavar="SIMCOMMAND")
+    p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
+
+    r = sim_sub.add_parser("record", help="render a scenario into a frame folder (faster than real time)")
+    r.add_argument("dir", help="output folder (created)")
+    _common(r)
+    r.add_argument("--duration", type=float, help="seconds to record (default: the scenario's duration_s)")
+    r.add_argument("--epoch-s", type=float, default=DEFAULT_EPOCH_S,
+                   help=f"monotonic time of the trajectory's t=0 in s (default {DEFAULT_EPOCH_S})")
+    r.set_defaults(func=_record)
+
+    o = sim_sub.add_parser("render-one", help="render one frame to a PNG (and its depth to a 16-bit PNG)")
+    o.add_argument("out", help="colour PNG to write")
+    _common(o)
+    o.add_argument("--t", type=float, default=0.0, help="instant in s since the trajectory's t=0")
+    o.add_argument("--depth-out", help="16-bit depth PNG (0.2 mm units) to write")
+    o.set_defaults(func=_render_one)
+
+    i = sim_sub.add_parser("info", help="print what a scenario sets up (camera, range, targets in view)")
+    _common(i)
+    i.set_defaults(func=_info)
+
+    try:
+        from aerodisp.sim import autopilot_cli
+    except ModuleNotFoundError as e:
+        if e.name != "aerodisp.sim.autopilot_cli":
+            raise
+    else:
+        if autopilot_cli.register not in EXTRA_SIM_COMMANDS:
+            autopilot_cli.register(sim_sub)
+    for f in EXTRA_SIM_COMMANDS:
+        f(sim_sub)
+
+
+def _common(p) -> None:
+    p.add_argument("--scenario", required=True, help="scenario file (hw/scenarios/*.toml)")
+    p.add_argument("--seed", type=int, help="override the scenario's seed")
+    p.add_argument("--camera", help="camera profile (hw/cameras/*.toml) instead of the scenario's")
+
+
+def _load(args):
+    from aerodisp.sim.scenario import load_scenario
+
+    return load_scenario(args.scenario, camera=args.camera)
+
+
+def _record(args) -> int:
+    from aerodisp.capture.folder import FolderWriter
+    from aerodisp.capture.sim import SimSource
+
+    sc = _load(args)
+    src = SimSource(sc, seed=args.seed, realtime=False, epoch_ns=int(round(args.epoch_s * 1e9)),
+                    duration_s=args.duration)
+    t0 = time.monotonic()
+    with FolderWriter(args.dir, src.camera, targets_toml=src.targets_toml_text()) as w:
+        for frame in src.frames():
+            w.write(frame)
+    dt = time.monotonic() - t0
+    st = src.stats
+    print(f"sim record: {st['frames']} frames ({st['dropped']} dropped) of {sc.name} at "
+          f"{sc.camera.rgb.width}x{sc.camera.rgb.height} to {args.dir} in {dt:.1f} s "
+          f"({st['frames'] / max(dt, 1e-9):.1f} fps)")
+    return 0
+
+
+def _render_one(args) -> int:
+    import cv2
+    import numpy as np
+
+    from aerodisp.capture.folder import DEFAULT_DEPTH_UNIT_MM, depth_to_png
+    from aerodisp.sim.render import Renderer
+
+    sc = _load(args)
+    rend = Renderer(sc, args.seed)
+    out = rend.render(args.t, np.random.default_rng(args.seed or 0))
+    if not cv2.imwrite(args.out, out.rgb):
+        print(f"aerodisp: cannot write {args.out}", file=sys.stderr)
+        return 1
+    if args.depth_out and out.depth_mm is not None:
+        cv2.imwrite(args.depth_out, depth_to_png(out.depth_mm, DEFAULT_DEPTH_UNIT_MM))
+    print(f"sim render-one: {args.out} at t={args.t} s, camera at {np.round(out.cam_pos_board_mm, 1).tolist()} mm")
+    return 0
+
+
+def _info(args) -> int:
+    import numpy as np
+
+    from aerodisp.capture.sim import SimSource
+
+    sc = _load(args)
+    src = SimSource(sc, seed=args.seed, realtime=False, epoch_ns=0)
+    cam = sc.camera
+    height_mm = float(src.renderer.traj.camera_poses_board(np.array([0.0]), sc.mount)[1][0, 2])
+    print(f"{sc.name}: {cam.name} {cam.rgb.width}x{cam.rgb.height} @ {sc.fps} fps, {sc.duration_s} s, seed {src.seed}")
+    print(f"  camera {height_mm:.0f} mm above the board at t=0, GSD {height_mm / cam.rgb.fx:.2f} mm/px; "
+          f"depth {cam.depth.min_depth_mm:.0f}..{cam.depth.max_depth_mm:.0f} mm, "
+          f"sigma_z {float(cam.depth.sigma_z_mm(height_mm)):.2f} mm there")
+    for name, (u, v) in src.first_frame_px().items():
+        inside = 0 <= u < cam.rgb.width and 0 <= v < cam.rgb.height
+        print(f"  roi {name}: first frame at ({u:.1f}, {v:.1f}) px{'' if inside else '  OUT OF VIEW'}")
+    return 0
