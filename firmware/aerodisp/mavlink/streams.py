@@ -32,6 +32,7 @@ DATA_STREAM_GROUP: dict[str, int] = {
 }
 
 _RESYNC_REASONS = ("CRC", "length", "incompat", "unpack", "Unable")
+_MAGIC_V2, _MAGIC_V1 = bytes([mavlink2.PROTOCOL_MARKER_V2]), bytes([mavlink2.PROTOCOL_MARKER_V1])
 
 
 class MavParser:
@@ -65,15 +66,16 @@ class MavParser:
     def feed(self, data: bytes) -> list:
         out: list = []
         pending = data
-        for _ in range(len(data) + 16):  # bounded: every resync consumes at least one byte
+        budget = len(data) + self._mav.buf_len() + 16  # bounded: every rescan consumes >= 1 byte
+        while budget > 0:
+            budget -= 1
             try:
                 msgs = self._mav.parse_buffer(pending) or []
             except Exception:  # noqa: BLE001 - any decoder failure is bad data, never a crash
                 self.bad_crc += 1
                 self.reset()
                 return out
-            pending = b""
-            rescan = None
+            pending = None
             for i, m in enumerate(msgs):
                 tp = m.get_type()
                 if tp == "BAD_DATA":
@@ -82,24 +84,33 @@ class MavParser:
                         continue
                     self.bad_crc += 1
                     if any(r in m.reason for r in _RESYNC_REASONS) and len(m.data) > 1:
-                        # frames decoded after this one came from bytes it may have swallowed:
-                        # scan them again with everything still buffered
-                        later = b"".join(bytes(x.get_msgbuf()) for x in msgs[i + 1:])
-                        rescan = bytes(m.data[1:]) + later + bytes(self._mav.buf[self._mav.buf_index:])
+                        pending = self._rescan(bytes(m.data), msgs[i + 1:])
                         break
                 elif tp.startswith("UNKNOWN_"):
+                    # no CRC check is possible for an id outside the dialect: if another frame
+                    # start lies inside it, it may be a damaged header that swallowed a good frame
                     self.unknown += 1
+                    raw = bytes(m.get_msgbuf())
+                    if _MAGIC_V2 in raw[1:] or _MAGIC_V1 in raw[1:]:
+                        pending = self._rescan(raw, msgs[i + 1:])
+                        break
                 else:
                     self.good += 1
                     out.append(m)
-            if rescan is None:
+            if pending is None:
                 return out
-            m_ = self._mav
-            m_.buf = bytearray()
-            m_.buf_index = 0
-            m_.expected_length = mavlink2.HEADER_LEN_V1 + 2
-            pending = rescan
         return out
+
+    def _rescan(self, bad: bytes, later_msgs: list) -> bytes:
+        """Bytes to parse again: the bad frame minus its first byte, the frames decoded after it
+        (they came from bytes it may have swallowed), and everything still buffered."""
+        later = b"".join(bytes(x.get_msgbuf()) for x in later_msgs)
+        rest = bytes(self._mav.buf[self._mav.buf_index:])
+        m = self._mav
+        m.buf = bytearray()
+        m.buf_index = 0
+        m.expected_length = mavlink2.HEADER_LEN_V1 + 2
+        return bad[1:] + later + rest
 
 
 class RateMeter:

@@ -1,0 +1,132 @@
+"""The simulated autopilot seen from a raw pymavlink ground station on its GCS link: routing like
+ArduPilot's, command ACKs, per-link message intervals, and the REQUEST_DATA_STREAM fallback."""
+
+from __future__ import annotations
+
+import socket
+import time
+
+import pytest
+from mavsim_helpers import link_and_sim, wait_until
+
+from aerodisp.mavlink import mavlink2
+from aerodisp.mavlink.streams import MavParser
+
+GCS_SYS, GCS_COMP = 255, 190
+
+
+class RawGcs:
+    """A ground station on udpin:127.0.0.1:0 (where the sim's GCS link sends), pymavlink only."""
+
+    def __init__(self):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.05)
+        self.port = self.sock.getsockname()[1]
+        self.peer = None
+        self.parser = MavParser()
+        self.msgs: list = []
+        self.mav = mavlink2.MAVLink(self, GCS_SYS, GCS_COMP)
+
+    def write(self, buf) -> None:
+        assert self.peer is not None
+        self.sock.sendto(bytes(buf), self.peer)
+
+    def pump(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except TimeoutError:
+                continue
+            self.peer = addr
+            for m in self.parser.feed(data):
+                self.msgs.append((time.monotonic(), m))
+            self.parser.reset()
+
+    def of(self, tp: str, comp: int | None = None, since: float = 0.0) -> list:
+        return [m for t, m in self.msgs if m.get_type() == tp and t >= since
+                and (comp is None or m.get_srcComponent() == comp)]
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+@pytest.fixture()
+def gcs():
+    g = RawGcs()
+    yield g
+    g.close()
+
+
+def test_routing_acks_and_per_link_intervals(gcs):
+    with link_and_sim(gcs=f"udpout:127.0.0.1:{gcs.port}") as (link, ap, _, cnt):
+        assert wait_until(lambda: link.status().state == "up", 3.0)
+        gcs.pump(1.5)
+        # the autopilot's own HEARTBEAT reaches a silent GCS link; the companion's does not
+        assert len(gcs.of("HEARTBEAT", comp=1)) >= 1
+        assert gcs.of("HEARTBEAT", comp=191) == []
+        gcs.mav.heartbeat_send(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        t_spoke = time.monotonic()
+        gcs.pump(1.5)
+        assert len(gcs.of("HEARTBEAT", comp=191, since=t_spoke)) >= 1  # now it is routed
+        # a command for a camera component: routed only once that component has spoken on the
+        # companion link, then forwarded there and not ACKed by the autopilot
+        def ask_camera():
+            gcs.mav.command_long_send(1, 100, mavlink2.MAV_CMD_REQUEST_MESSAGE, 0,
+                                      mavlink2.MAVLINK_MSG_ID_CAMERA_INFORMATION, 0, 0, 0, 0, 0, 0)
+            gcs.pump(0.4)
+
+        ask_camera()
+        assert cnt.get("COMMAND_LONG") == 0
+        link.encoder(100).heartbeat_send(mavlink2.MAV_TYPE_CAMERA, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        gcs.pump(0.3)
+        assert len(gcs.of("HEARTBEAT", comp=100)) == 1  # the camera's heartbeat reached the ground
+        t_cmd = time.monotonic()
+        ask_camera()
+        assert cnt.get("COMMAND_LONG") == 1
+        assert cnt.last["COMMAND_LONG"].target_component == 100
+        assert [a for a in gcs.of("COMMAND_ACK", comp=1, since=t_cmd)
+                if a.command == mavlink2.MAV_CMD_REQUEST_MESSAGE] == []
+        # commands to the autopilot itself: ACKed with the true result
+        cases = [
+            ((mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink2.MAVLINK_MSG_ID_ATTITUDE, 100_000),
+             mavlink2.MAV_RESULT_ACCEPTED),
+            ((mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, 9999, 100_000), mavlink2.MAV_RESULT_FAILED),
+            ((mavlink2.MAV_CMD_REQUEST_MESSAGE, mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 0),
+             mavlink2.MAV_RESULT_ACCEPTED),
+            ((mavlink2.MAV_CMD_NAV_TAKEOFF, 0, 0), mavlink2.MAV_RESULT_UNSUPPORTED),
+            ((mavlink2.MAV_CMD_GET_MESSAGE_INTERVAL, mavlink2.MAVLINK_MSG_ID_ATTITUDE, 0),
+             mavlink2.MAV_RESULT_ACCEPTED),
+        ]
+        for (cmd, p1, p2), want in cases:
+            t_cmd = time.monotonic()
+            gcs.mav.command_long_send(1, 1, cmd, 0, p1, p2, 0, 0, 0, 0, 0)
+            gcs.pump(0.3)
+            acks = [a for a in gcs.of("COMMAND_ACK", comp=1, since=t_cmd) if a.command == cmd]
+            assert [a.result for a in acks] == [want], (cmd, p1)
+            assert acks[0].target_system == GCS_SYS and acks[0].target_component == GCS_COMP
+        # GET_MESSAGE_INTERVAL reported the interval back; REQUEST_MESSAGE sent exactly one
+        intervals = gcs.of("MESSAGE_INTERVAL")
+        assert [(m.message_id, m.interval_us) for m in intervals] == [(mavlink2.MAVLINK_MSG_ID_ATTITUDE, 100_000)]
+        assert len(gcs.of("GLOBAL_POSITION_INT")) == 1
+        # the interval was set for the GCS link only: ATTITUDE at 10 Hz there, none to the companion
+        t0 = time.monotonic()
+        gcs.pump(2.0)
+        n_att = len(gcs.of("ATTITUDE", since=t0))
+        assert n_att / (time.monotonic() - t0) == pytest.approx(10.0, rel=0.15)
+        assert cnt.get("ATTITUDE") == 0
+        # TIMESYNC replies go back on the link that asked
+        gcs.mav.timesync_send(0, 777)
+        gcs.pump(0.3)
+        assert [m.ts1 for m in gcs.of("TIMESYNC") if m.tc1 != 0 and m.ts1 == 777] == [777]
+
+
+def test_falls_back_to_request_data_stream():
+    """An autopilot that answers SET_MESSAGE_INTERVAL with UNSUPPORTED still gets asked, the old way."""
+    with link_and_sim(message_interval=False) as (link, ap, _, cnt):
+        assert wait_until(lambda: cnt.get("LOCAL_POSITION_NED") >= 10, 6.0), link.status()
+        st = link.status()
+        assert not st.use_message_interval
+        assert ap.acks[(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink2.MAV_RESULT_UNSUPPORTED)] >= 1
+        assert cnt.get("ATTITUDE_QUATERNION") >= 10

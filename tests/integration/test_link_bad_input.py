@@ -1,0 +1,158 @@
+"""Bad bytes on the link: random junk, truncated frames, CRC-corrupt frames, unknown message ids,
+over UDP (a second sender) and inside a serial byte stream (a pty). The link keeps running,
+counts them, keeps its peer, and tag() keeps answering with fresh telemetry."""
+
+from __future__ import annotations
+
+import os
+import random
+import socket
+import threading
+import time
+import tty
+
+import pytest
+from mavsim_helpers import TEST_STREAMS, Counter, link_and_sim, wait_until
+
+from aerodisp.config import MavlinkConfig
+from aerodisp.mavlink import mavlink2
+from aerodisp.mavlink.link import AutopilotLink
+from aerodisp.mavlink.streams import MavParser
+from aerodisp.sim.autopilot import SimAutopilot, SimAutopilotParams
+from aerodisp.timebase import now_ns
+
+
+def good_frames(n: int, rnd: random.Random) -> list[bytes]:
+    mav = mavlink2.MAVLink(None, 1, 1)
+    out = []
+    for k in range(n):
+        msg = mavlink2.MAVLink_attitude_message(k, rnd.uniform(-1, 1), 0.1, 0.2, 0, 0, 0)
+        out.append(bytes(msg.pack(mav)))
+    return out
+
+
+def damaged(frame: bytes, kind: str, rnd: random.Random) -> bytes:
+    if kind == "truncated":
+        return frame[: rnd.randrange(3, len(frame) - 1)]
+    if kind == "crc":
+        b = bytearray(frame)
+        b[rnd.randrange(10, len(b) - 2)] ^= 0x5A
+        return bytes(b)
+    if kind == "unknown":  # a well-formed MAVLink2 header with a message id no dialect has
+        b = bytearray(frame)
+        b[7:10] = (0x00FFF0).to_bytes(3, "little")
+        return bytes(b)
+    return bytes(rnd.getrandbits(8) for _ in range(rnd.randrange(1, 120)))
+
+
+KINDS = ("junk", "truncated", "crc", "unknown")
+
+
+def test_parser_resyncs_after_truncated_frames_in_a_byte_stream():
+    """Inside a serial stream a truncated frame must not take the next good frame with it."""
+    rnd = random.Random(1)
+    frames = good_frames(400, rnd)
+    stream = bytearray()
+    bad = 0
+    for f in frames:
+        if rnd.random() < 0.3:
+            stream += damaged(f, rnd.choice(KINDS), rnd)
+            bad += 1
+        stream += f
+    p = MavParser()
+    got = []
+    for i in range(0, len(stream), 37):  # arbitrary chunking, as a UART read delivers it
+        got += p.feed(bytes(stream[i: i + 37]))
+    assert p.good >= len(frames) - 3 and len(got) == p.good
+    assert p.errors >= bad
+    plain = mavlink2.MAVLink(None)
+    plain.robust_parsing = True
+    plain_good = sum(1 for m in (plain.parse_buffer(bytes(stream)) or []) if m.get_type() == "ATTITUDE")
+    assert plain_good < p.good  # pymavlink alone loses frames behind truncated ones
+    print(f"resync parser: {p.good}/{len(frames)} good frames, {p.errors} errors counted "
+          f"({bad} damaged inserted); plain pymavlink: {plain_good}")
+
+
+def test_udp_fuzz_counted_link_keeps_running_and_peer():
+    rnd = random.Random(2)
+    with link_and_sim() as (link, ap, _, cnt):
+        assert wait_until(lambda: link.status().stream_rates_hz.get("ATTITUDE_QUATERNION", 0) > 40, 5.0)
+        fuzz = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        frames = good_frames(50, rnd)
+        sent_bad = 0
+        n_att0 = cnt.get("ATTITUDE_QUATERNION")
+        sync0 = link.timesync.samples_total
+        t0 = now_ns()
+        end = time.monotonic() + 2.0
+        while time.monotonic() < end:  # ~1000 bad datagrams per second from another port
+            fuzz.sendto(damaged(rnd.choice(frames), rnd.choice(KINDS), rnd), ("127.0.0.1", link.local_port))
+            sent_bad += 1
+            if sent_bad % 10 == 0:
+                time.sleep(0.01)
+        fuzz.close()
+        time.sleep(0.2)
+        dt_s = (now_ns() - t0) / 1e9
+        st = link.status()
+        assert st.rx_errors >= sent_bad, (st.rx_errors, sent_bad)
+        assert all(t.is_alive() for t in link._threads)
+        # measurement-side view: telemetry kept flowing at rate and the time sync kept its peer
+        rate = (cnt.get("ATTITUDE_QUATERNION") - n_att0) / dt_s
+        assert rate == pytest.approx(50.0, rel=0.15)
+        assert link.timesync.samples_total - sync0 >= 8  # 5 Hz round trips went on: peer not stolen
+        tag = link.tag(now_ns() - 50_000_000)
+        assert not tag.stale and tag.q_wxyz is not None
+        print(f"udp fuzz: {sent_bad} bad datagrams, rx_errors {st.rx_errors}, attitude {rate:.1f} Hz")
+
+
+def test_bad_handler_is_counted_not_fatal():
+    with link_and_sim() as (link, ap, _, cnt):
+        def broken(msg, t_ns):
+            raise RuntimeError("boom")
+
+        link.add_handler(broken)
+        assert wait_until(lambda: link.status().handler_errors > 20, 3.0)
+        n = cnt.get("ATTITUDE_QUATERNION")
+        assert wait_until(lambda: cnt.get("ATTITUDE_QUATERNION") > n + 10, 2.0)
+
+
+def test_pty_stream_with_junk_counted_and_decoded():
+    """The payload on a serial port (pyserial on the pty slave); the autopilot on the master side,
+    with junk and damaged frames written into the same byte stream between its packets."""
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    slave_path = os.ttyname(slave)
+    rnd = random.Random(3)
+    link = AutopilotLink(MavlinkConfig(autopilot=f"serial:{slave_path}:921600", **TEST_STREAMS))
+    cnt = Counter()
+    link.add_handler(cnt)
+    link.start()
+    ap = SimAutopilot(SimAutopilotParams(companion=f"fd:{master}", gcs=None, jitter_ms=1.0)).start()
+    stop = threading.Event()
+    injected = [0]
+
+    def inject():
+        frames = good_frames(20, rnd)
+        while not stop.wait(0.01):
+            os.write(master, damaged(rnd.choice(frames), rnd.choice(KINDS), rnd))
+            injected[0] += 1
+
+    try:
+        assert wait_until(lambda: cnt.get("ATTITUDE_QUATERNION") > 20, 5.0), link.status()
+        th = threading.Thread(target=inject, daemon=True)
+        n0, t0 = cnt.get("ATTITUDE_QUATERNION"), now_ns()
+        th.start()
+        time.sleep(2.0)
+        stop.set()
+        th.join()
+        rate = (cnt.get("ATTITUDE_QUATERNION") - n0) / ((now_ns() - t0) / 1e9)
+        st = link.status()
+        assert st.rx_errors >= injected[0] * 0.9, (st.rx_errors, injected[0])
+        assert rate == pytest.approx(50.0, rel=0.15), rate  # resync keeps nearly every good frame
+        assert not link.tag(now_ns() - 50_000_000).stale
+        print(f"pty junk: {injected[0]} injected, rx_errors {st.rx_errors}, attitude {rate:.1f} Hz")
+    finally:
+        stop.set()
+        link.stop()
+        ap.stop()
+        os.close(master)
+        os.close(slave)

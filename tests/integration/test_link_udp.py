@@ -1,0 +1,92 @@
+"""The payload link against the simulated autopilot over real UDP on 127.0.0.1, jitter on.
+
+One 10 s session shared by the tests (run in file order): streams at the asked rates and nothing
+else, the time offset after exactly 10 s, attitude/position/time tags at frame instants vs truth.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+from mavsim_helpers import angle_deg, link_and_sim, wait_until
+
+from aerodisp import messages
+from aerodisp.timebase import now_ns
+
+JITTER_MS = 1.0
+DRIFT_PPM = 20.0
+
+
+@pytest.fixture(scope="module")
+def session():
+    t_start = now_ns()
+    with link_and_sim(jitter_ms=JITTER_MS, drift_ppm=DRIFT_PPM, boot_age_s=42.0, seed=5) as (link, ap, recs, cnt):
+        yield {"t_start": t_start, "link": link, "ap": ap, "records": recs, "counter": cnt}
+
+
+def _sleep_until(t_ns: int) -> None:
+    while now_ns() < t_ns:
+        time.sleep(min(0.05, max(0.0, (t_ns - now_ns()) / 1e9)))
+
+
+def test_requested_streams_arrive_at_asked_rates_and_nothing_else(session):
+    link, cnt = session["link"], session["counter"]
+    assert wait_until(lambda: link.status().state == "up", 3.0)
+    assert wait_until(lambda: cnt.get("LOCAL_POSITION_NED") > 0, 3.0)
+    time.sleep(0.5)  # let the requested rates settle
+    n0 = dict(cnt.n)
+    t0 = now_ns()
+    time.sleep(3.0)
+    dt_s = (now_ns() - t0) / 1e9
+    rate = {k: (cnt.get(k) - n0.get(k, 0)) / dt_s for k in ("ATTITUDE_QUATERNION", "LOCAL_POSITION_NED")}
+    assert rate["ATTITUDE_QUATERNION"] == pytest.approx(50.0, rel=0.10), rate
+    assert rate["LOCAL_POSITION_NED"] == pytest.approx(20.0, rel=0.10), rate
+    # not asked for: ArduPilot (and the sim) never send them
+    assert cnt.get("ATTITUDE") == 0 and cnt.get("GLOBAL_POSITION_INT") == 0
+    st = link.status()
+    assert st.stream_rates_hz["ATTITUDE_QUATERNION"] == pytest.approx(50.0, rel=0.10)
+    assert st.autopilot_sysid == 1 and st.rx_errors == 0 and st.use_message_interval
+
+
+def test_time_offset_within_0p5ms_after_10s_with_jitter(session):
+    link, ap = session["link"], session["ap"]
+    _sleep_until(session["t_start"] + 10_000_000_000)
+    t = now_ns()
+    est = link.timesync.to_boot_ns(t)
+    assert est is not None
+    err_ns = est[0] - ap.boot_ns(t)
+    assert abs(err_ns) < 500_000, err_ns
+    assert abs(err_ns) < 3 * est[1], (err_ns, est[1])  # the stated uncertainty is honest
+    assert abs(link.timesync.offset_ns - ap.true_offset_ns(link.timesync._t_ref)) < 500_000
+    samples = [r for r in session["records"] if isinstance(r, messages.TimeSyncSample)]
+    assert len(samples) >= 40  # 5 Hz for ~10 s
+    print(f"time offset error after 10 s: {err_ns / 1e3:.1f} us (1-sigma {est[1] / 1e3:.1f} us), "
+          f"drift {link.timesync.drift_ppm:.1f} ppm (true {DRIFT_PPM})")
+
+
+def test_tags_at_frame_instants_match_truth(session):
+    link, ap = session["link"], session["ap"]
+    now = now_ns()
+    # 60 fps frame instants over the last 4 s, at least 100 ms old so both bracketing messages are in
+    frames = [now - 100_000_000 - int(k * 1e9 / 60) for k in range(240)]
+    att, pos, boot = [], [], []
+    for t in frames:
+        tag = link.tag(t)
+        truth = ap.truth_at(t)
+        assert not tag.stale
+        att.append(angle_deg(tag.q_wxyz, truth["q_wxyz"]))
+        pos.append(float(np.linalg.norm(np.subtract(tag.pos_ned_m, truth["pos_ned_m"]))))
+        boot.append(abs(tag.t_boot_ns - truth["t_boot_ns"]))
+        assert tag.sync_uncertainty_ns is not None and tag.sync_uncertainty_ns < 500_000
+    assert max(att) < 0.05, max(att)
+    assert max(pos) < 0.001, max(pos)  # 1 mm
+    assert max(boot) < 500_000
+    # UTC from SYSTEM_TIME: the sim's GPS time is the host's CLOCK_REALTIME
+    t = now_ns() - 50_000_000
+    utc = link.tag(t).utc_ns
+    real = time.time_ns() - (now_ns() - t)
+    assert utc is not None and abs(utc - real) < 2_000_000
+    print(f"attitude error at frames: max {max(att):.4f} deg, mean {np.mean(att):.4f} deg; "
+          f"position max {max(pos) * 1e3:.3f} mm")
