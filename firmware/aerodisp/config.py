@@ -235,7 +235,7 @@ class DownlinkConfig:
     window_s: float = field(default=10.0, metadata=rng(1.0, 120.0))
     named_values: bool = True
     named_value_period_s: float = field(default=5.0, metadata=rng(1.0, 600.0))  # headline NAMED_VALUE_FLOATs
-    names_period_s: float = field(default=10.0, metadata=rng(1.0, 600.0))  # target names table
+    names_period_s: float = field(default=5.0, metadata=rng(1.0, 600.0))  # target names table
     statustext_per_s: float = field(default=0.5, metadata=rng(0.01, 10.0))  # event texts, sustained
     statustext_burst: int = field(default=5, metadata=rng(1, 50))
 
