@@ -13,7 +13,7 @@ from aerodisp.ground.decode import GroundDecoder, NamedValue
 from aerodisp.mavlink import mavlink2 as m2
 from aerodisp.mavlink.downlink import Downlink, dominant_hz
 from aerodisp.mavlink.statustext import chunk_text
-from aerodisp.messages import SEV_CRITICAL, SEV_WARNING, Event, Measurement, Summary, TargetSample
+from aerodisp.messages import SEV_CRITICAL, SEV_WARNING, Event, Health, Measurement, Summary, TargetSample
 
 FPS = 60.0
 
@@ -136,6 +136,18 @@ def test_summary_cadence_and_bytes_counted():
     assert len(tunnels) == 20 * 2 + 6
     assert sum(m.get_type() == "NAMED_VALUE_FLOAT" for m in msgs) == 2 * 3
     assert d.bytes_sent["TUNNEL"] == sum(len(m.get_msgbuf()) for m in tunnels)
+
+
+def test_names_table_again_when_the_link_comes_up():
+    d, sink = make(["a", "b"], summary_hz=2.0, names_period_s=60.0)
+    d.feed_health(Health(t_mono_ns=0, link_state="connecting"))
+    for k in range(40):  # 4 s: the start-up boost is spent while nobody hears it
+        d.tick(k * 100_000_000)
+    d.feed_health(Health(t_mono_ns=4 * 10**9, link_state="up"))
+    for k in range(40, 80):
+        d.tick(k * 100_000_000)
+    names_ticks = [i for i, m in enumerate(sink.messages()) if m.get_type() == "TUNNEL" and m.payload[0] == 0xA6]
+    assert len(names_ticks) == 12  # 6 at start, 6 more once the link is up
 
 
 def test_events_as_statustext_with_severity_and_rate_limit():

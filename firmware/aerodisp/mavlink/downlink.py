@@ -24,7 +24,7 @@ MAX_FPS = 240.0  # the highest rig.fps: sizes the ring buffers for a full window
 MIN_SPECTRUM_SAMPLES = 16
 MIN_SPECTRUM_SPAN_S = 1.0
 ZERO_PAD = 4  # interpolates the FFT grid 4x before the peak fit
-NAMES_AT_START = 6  # summaries that carry the names table too, before it drops to names_period_s
+NAMES_AT_START = 6  # summaries that carry the names table too (at start, and when the link comes up)
 
 
 def dominant_hz(t_s: np.ndarray, x: np.ndarray) -> float | None:
@@ -151,6 +151,8 @@ class Downlink:
         self.measurements += 1
 
     def feed_health(self, h: Health) -> None:
+        if h.link_state == "up" and (self._health is None or self._health.link_state != "up"):
+            self._names_boost = NAMES_AT_START  # the link (re)connected: whatever went before was lost
         self._health = h
 
     def event(self, e: Event) -> bool:
