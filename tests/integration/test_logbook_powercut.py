@@ -80,10 +80,11 @@ def _lane(cmd_for, wait_ready, log_dir: Path, kills: int, seed: int, out: list, 
     seen: set[str] = set()
     try:
         for _ in range(kills):
+            before = {d.name for d in log_dir.iterdir()} if log_dir.is_dir() else set()
             p = subprocess.Popen(cmd_for(log_dir), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                                  start_new_session=True, cwd=ROOT)
             try:
-                wait_ready(p, log_dir)
+                wait_ready(p, log_dir, before)
                 time.sleep(rng.uniform(1.5, 4.0))
                 assert p.poll() is None, p.stdout.read()[-2000:]
             finally:
@@ -115,7 +116,7 @@ def _synth_cmd(log_dir: Path) -> list[str]:
     return [sys.executable, "-m", "aerodisp.logbook.synth", "--log-dir", str(log_dir), "--duration", "60"]
 
 
-def _wait_line(p: subprocess.Popen, log_dir: Path) -> None:
+def _wait_line(p: subprocess.Popen, log_dir: Path, before: set[str]) -> None:
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
         line = p.stdout.readline()
@@ -159,14 +160,16 @@ def _run_cmd_factory(tmp_path: Path):
     return cmd_for
 
 
-def _wait_measurement_on_disk(p: subprocess.Popen, log_dir: Path) -> None:
-    """Ready once a measurement is durable in the live segment (the service has started measuring)."""
+def _wait_measurement_on_disk(p: subprocess.Popen, log_dir: Path, before: set[str]) -> None:
+    """Ready once a measurement is durable in the new live segment (the service has started measuring)."""
     deadline = time.monotonic() + 90
     while time.monotonic() < deadline:
         if p.poll() is not None:
             raise AssertionError(f"aerodisp run exited with {p.returncode}: {p.stdout.read()[-2000:]}")
         for seg in (log_dir.iterdir() if log_dir.is_dir() else []):
-            if seg.is_dir() and (seg / "manifest.json").exists() and manifest(seg)["status"] == "recording":
+            if seg.name in before or not (seg / "manifest.json").exists():
+                continue
+            if seg.is_dir() and manifest(seg)["status"] == "recording":
                 for f in seg.glob("*.mcap"):
                     if read_stream(f)[1]:
                         return

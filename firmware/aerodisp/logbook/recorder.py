@@ -40,6 +40,7 @@ _USED_REFRESH_S = 5.0
 _POLL_S = 0.2  # the writer drains the queue in batches, waking at most 5x/s: per-wake-up cache and
 # scheduler costs were half its CPU at 50 wake-ups/s. Timed flushes still happen on time (it wakes for them).
 _STOP = object()
+_MIN_FREE_AFTER_ERROR = 16 * MB  # after a write error, restart only on a medium that clearly has room again
 
 
 @dataclass
@@ -451,6 +452,8 @@ class Recorder:
         if free < reserve:
             return False, f"storage low: {free / MB:.1f} MB free, reserve {self.cfg.reserve_mb:.0f} MB"
         if self._failed:
+            if free < max(reserve, _MIN_FREE_AFTER_ERROR):
+                return False, f"{self._failed} ({free / MB:.1f} MB free)"
             probe = self.log_dir / ".write-probe"
             try:
                 with open(probe, "wb") as f:

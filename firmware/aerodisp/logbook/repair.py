@@ -4,6 +4,7 @@ beside the repaired file as <name>.mcap.partial."""
 
 from __future__ import annotations
 
+import errno
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -11,7 +12,7 @@ from pathlib import Path
 from mcap.records import Channel, Message, Schema
 
 from aerodisp.logbook import manifest as mf
-from aerodisp.logbook import mcap_shims
+from aerodisp.logbook import mcap_shims, storage
 from aerodisp.logbook.channels import ChannelSpec
 from aerodisp.logbook.mcapfile import LogFile
 from aerodisp.logbook.scan import LogFormatError, ScanReport, is_indexed, scan
@@ -66,20 +67,31 @@ def rebuild(src: Path, dst: Path, chunk_size_bytes: int, zstd: int) -> RepairRes
     return RepairResult(dst, report, size, sha)
 
 
-def repair_file(path: Path, chunk_size_bytes: int, zstd: int) -> RepairResult | None:
-    """Repair one file if it needs it (no footer or no index); None when it was fine.
+def repair_file(path: Path, chunk_size_bytes: int, zstd: int, force: bool = False) -> RepairResult | None:
+    """Repair one file if it needs it (no footer or no index; or always with force, e.g. for a closed
+    file with a damaged chunk); None when it was fine.
 
     Crash-safe order: rename the original to .partial (atomic), rebuild into .tmp, rename over.
     A crash in between leaves the .partial, and the next start picks it up again."""
     partial = path.with_name(path.name + PARTIAL_SUFFIX)
-    if path.exists() and is_indexed(path):
+    if path.exists() and not force and is_indexed(path):
         return None
+    src = path if path.exists() else partial
+    need = src.stat().st_size + 4 * chunk_size_bytes
+    free = storage.space(path.parent).free_bytes
+    if free < need:
+        raise OSError(errno.ENOSPC, f"not enough space to repair ({free} bytes free, {need} needed)")
     if path.exists():
         if partial.exists():  # an older original is already kept: keep both
             partial = path.with_name(path.name + f".{os.getpid()}{PARTIAL_SUFFIX}")
         os.replace(path, partial)
         mf.fsync_dir(path.parent)
-    return rebuild(partial, path, chunk_size_bytes, zstd)
+    try:
+        return rebuild(partial, path, chunk_size_bytes, zstd)
+    except BaseException:
+        if not path.exists():  # put the original back under its own name: readers look for *.mcap
+            os.replace(partial, path)
+        raise
 
 
 def _files_of(seg: Path, m: mf.Manifest) -> list[str]:
@@ -96,6 +108,7 @@ def repair_segment(seg: Path, chunk_size_bytes: int, zstd: int) -> list[str]:
     lines: list[str] = []
     entries = {f.name: f for f in m.files}
     changed = m.status == mf.STATUS_RECORDING
+    retry = False
     for name in _files_of(seg, m):
         path = seg / name
         if not path.exists() and not path.with_name(name + PARTIAL_SUFFIX).exists():
@@ -104,8 +117,15 @@ def repair_segment(seg: Path, chunk_size_bytes: int, zstd: int) -> list[str]:
             continue
         try:
             res = repair_file(path, chunk_size_bytes, zstd)
-        except LogFormatError as e:
-            lines.append(f"{seg.name}/{name}: cannot repair: {e}")
+        except LogFormatError as e:  # empty or not MCAP: nothing to recover, ever
+            lines.append(f"{seg.name}/{name}: nothing to recover: {e}")
+            old = entries.get(name) or mf.FileEntry(name)
+            entries[name] = mf.FileEntry(name, mf.FILE_REPAIRED, path.stat().st_size if path.exists() else 0,
+                                         None, note=f"unrecoverable: {e}"[:200]) if old.status == mf.FILE_WRITING else old
+            continue
+        except OSError as e:  # disk full or failing: leave it as it is, try again at the next start
+            lines.append(f"{seg.name}/{name}: cannot repair now: {e.strerror or e}")
+            retry = True
             continue
         if res is None:
             continue
@@ -119,7 +139,7 @@ def repair_segment(seg: Path, chunk_size_bytes: int, zstd: int) -> list[str]:
     if not changed:
         return lines
     m.files = [entries[n] for n in sorted(entries)]
-    if m.status == mf.STATUS_RECORDING or lines:
+    if (m.status == mf.STATUS_RECORDING or lines) and not retry:
         last = [f.t_last_ns for f in m.files if f.t_last_ns is not None]
         if m.stop_t_mono_ns is None and last:
             m.stop_t_mono_ns = max(last)
@@ -143,5 +163,8 @@ def repair_unfinished(log_dir: Path, chunk_size_bytes: int, zstd: int, skip: str
             lines.append(f"{seg}: {e}")
             continue
         if m.status == mf.STATUS_RECORDING or any(f.status in (mf.FILE_WRITING, mf.FILE_SEALED) for f in m.files):
-            lines.extend(repair_segment(seg, chunk_size_bytes, zstd))
+            try:
+                lines.extend(repair_segment(seg, chunk_size_bytes, zstd))
+            except OSError as e:
+                lines.append(f"{seg.name}: cannot repair now: {e.strerror or e}")
     return lines

@@ -108,7 +108,7 @@ def is_indexed(path: Path) -> bool:
     return f is not None and f.summary_start != 0
 
 
-def _parse_chunk(body: bytes | memoryview) -> Chunk:
+def _parse_chunk(body: bytes) -> Chunk:
     return Chunk.read(ReadDataStream(io.BytesIO(body)))
 
 
@@ -150,7 +150,7 @@ class _Scanner:
         if self.on_message is not None:
             self.on_message(self.schemas.get(ch.schema_id), ch, m)
 
-    def _chunk(self, pos: int, body: memoryview) -> bool:
+    def _chunk(self, pos: int, body: bytes) -> bool:
         """Decode one chunk record; False (and a lost span) when it is damaged."""
         try:
             chunk = _parse_chunk(body)
@@ -183,7 +183,7 @@ class _Scanner:
             if _plausible_chunk_at(mm, cand, size):
                 (length,) = struct.unpack_from("<Q", mm, cand + 1)
                 try:
-                    breakup_chunk(_parse_chunk(memoryview(mm)[cand + _HDR: cand + _HDR + length]), validate_crc=True)
+                    breakup_chunk(_parse_chunk(mm[cand + _HDR: cand + _HDR + length]), validate_crc=True)
                     return cand
                 except Exception:
                     pass
@@ -209,7 +209,7 @@ class _Scanner:
                 rep.lost.append(LostSpan(pos, nxt - pos, last_t, None, f"unreadable bytes (opcode 0x{op:02x})"))
                 pos = nxt
                 continue
-            body = memoryview(mm)[pos + _HDR: end]
+            body = mm[pos + _HDR: end]  # a copy: a memoryview would pin the mmap open if a callback raises
             if op == Opcode.CHUNK:
                 if self._chunk(pos, body):
                     last_t = rep.t_last_ns

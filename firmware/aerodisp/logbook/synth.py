@@ -136,6 +136,27 @@ def feed(rec, wl: Workload, duration_s: float, fps: float = 60.0, mavlink_hz: fl
         seq += 1
 
 
+def feed_fast(rec, wl: Workload, n_frames: int, fps: float = 60.0, mavlink_per_frame: int = 3,
+              t0_ns: int | None = None) -> int:
+    """Feed n_frames with synthetic timestamps as fast as the writer takes them (waiting instead of
+    dropping), then wait until the writer has drained its queue; returns the last frame's t_mono_ns."""
+    t0 = now_ns() if t0_ns is None else t0_ns
+    t_ns = t0
+    for seq in range(n_frames):
+        t_ns = t0 + int(seq * NS_PER_S / fps)
+        while rec.stats()["queue_depth"] > 100:  # about 20 frames: below queue_max_frames
+            time.sleep(0.002)
+        frame, meas = wl.frame(seq, t_ns)
+        rec.put(meas)
+        rec.put_frame(frame, meas)
+        for k in range(mavlink_per_frame):
+            rec.put(wl.mavlink(seq * mavlink_per_frame + k, t_ns))
+    deadline = time.monotonic() + 30
+    while rec.stats()["queue_depth"] and time.monotonic() < deadline:
+        time.sleep(0.01)
+    return t_ns
+
+
 def main(argv: list[str] | None = None) -> int:
     from aerodisp.logbook.recorder import Recorder
 

@@ -1,0 +1,130 @@
+"""A full card, on a real small filesystem (a tmpfs mounted by the test; skipped when mounting is
+not permitted): with a reserve, recording stops cleanly (file closed with its index) before the
+card is full; without one, the ENOSPC write error is caught, the file is cut back to its last
+synced chunk and sealed. Either way the ground is told (Event), storage() says not ok, a new
+segment is refused, and the producer (the measurement loop) keeps running, never blocked."""
+
+from __future__ import annotations
+
+import subprocess
+import uuid
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+from logbook_checks import manifest, read_indexed, read_stream
+
+from aerodisp import messages
+from aerodisp.config import LogbookConfig
+from aerodisp.logbook.mcapfile import sha256_file
+from aerodisp.logbook.recorder import Recorder
+from aerodisp.logbook.synth import Workload, feed, session
+
+FEED_S = 3.0
+
+
+@pytest.fixture
+def small_fs(tmp_path):
+    def make(size_mb: int) -> Path:
+        mnt = tmp_path / f"fs-{uuid.uuid4().hex[:6]}"
+        mnt.mkdir()
+        r = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size_mb}m", "tmpfs", str(mnt)],
+                           capture_output=True, text=True, timeout=10)
+        if r.returncode != 0:
+            pytest.skip(f"cannot mount a tmpfs here: {r.stderr.strip() or r.returncode}")
+        mounts.append(mnt)
+        return mnt
+
+    mounts: list[Path] = []
+    yield make
+    for m in mounts:
+        subprocess.run(["umount", "-l", str(m)], capture_output=True, timeout=10)
+
+
+def _record(fs: Path, reserve_mb: float) -> tuple[Recorder, list[messages.Event], int]:
+    events: list[messages.Event] = []
+    cfg = replace(LogbookConfig(), reserve_mb=reserve_mb, flush_interval_s=0.2, full_frame_hz=0.0)
+    rec = Recorder(cfg, fs / "logs", session(), on_event=events.append)
+    assert rec.storage().recording
+    n = feed(rec, Workload(), FEED_S)
+    return rec, events, n
+
+
+def _segment(fs: Path) -> Path:
+    (seg,) = [p for p in (fs / "logs").iterdir() if p.is_dir()]
+    return seg
+
+
+def test_reserve_reached_stops_cleanly_and_refuses_new_segments(small_fs):
+    fs = small_fs(12)
+    rec, events, n = _record(fs, reserve_mb=5.0)
+    try:
+        assert n >= 0.9 * FEED_S * 60  # the producer was never held up
+        st = rec.storage()
+        assert not st.ok and not st.recording and "storage low" in st.reason, st
+        assert st.free_bytes >= 3 * 1024 * 1024  # stopped before the card was full
+        crit = [e for e in events if e.severity <= messages.SEV_CRITICAL]
+        assert crit and "storage low" in crit[0].text, events
+        ok, why = rec.start_segment("retry")
+        assert not ok and "storage low" in why
+        assert rec.stats()["dropped_idle"] > 0 and rec.stats()["errors"] == 0
+    finally:
+        rec.close()
+    seg = _segment(fs)
+    m = manifest(seg)
+    assert m["status"] == "complete" and "storage low" in m["reason_stopped"], m
+    for entry in m["files"]:
+        f = seg / entry["name"]
+        n_idx, stats = read_indexed(f)  # closed with its index
+        assert n_idx == entry["messages"] == stats["messages"] > 0
+        assert sha256_file(f) == entry["sha256"]
+
+
+def test_enospc_is_caught_file_sealed_and_readable(small_fs):
+    fs = small_fs(6)
+    rec, events, n = _record(fs, reserve_mb=0.0)
+    try:
+        assert n >= 0.9 * FEED_S * 60
+        st = rec.storage()
+        assert not st.ok and not st.recording and "ENOSPC" in st.reason, st
+        assert rec.stats()["errors"] >= 1
+        crit = [e for e in events if e.severity <= messages.SEV_CRITICAL]
+        assert crit and "ENOSPC" in crit[0].text and "measuring continues" in crit[0].text, events
+        ok, why = rec.start_segment("retry")
+        assert not ok and "ENOSPC" in why
+    finally:
+        rec.close()
+    seg = _segment(fs)
+    m = manifest(seg)
+    assert m["status"] == "complete" and "ENOSPC" in m["reason_stopped"], m
+    (entry,) = m["files"]
+    f = seg / entry["name"]
+    assert entry["status"] == "sealed" and sha256_file(f) == entry["sha256"]
+    n_stream, meas, clean = read_stream(f)
+    assert clean and 0 < n_stream <= entry["messages"]  # readable to its footer; the unsynced tail is gone
+    assert len(meas) > 0.1 * FEED_S * 60
+    n_idx, _ = read_indexed(f)  # make_reader opens it too (no index: it reads linearly)
+    assert n_idx == n_stream
+
+
+def _fake_finished_segment(log_dir: Path, seq: int, size_mb: int) -> Path:
+    seg = log_dir / f"{seq:04d}_20260101T000000Z"
+    seg.mkdir(parents=True)
+    (seg / "part-000.mcap").write_bytes(b"\0" * size_mb * 1024 * 1024)
+    (seg / "manifest.json").write_text(f'{{"name": "{seg.name}", "status": "complete", "files": []}}')
+    return seg
+
+
+@pytest.mark.parametrize("prune", [False, True])
+def test_prune_oldest_only_when_configured(small_fs, prune):
+    fs = small_fs(12)
+    old = [_fake_finished_segment(fs / "logs", i, 3) for i in (1, 2, 3)]
+    cfg = replace(LogbookConfig(), reserve_mb=4.0, prune_oldest=prune, record_on_start=False)
+    with Recorder(cfg, fs / "logs", session()) as rec:
+        ok, why = rec.start_segment("test")
+        assert ok == prune, why
+        if prune:
+            assert rec.storage().free_bytes >= 4 * 1024 * 1024
+    kept = [s.exists() for s in old]
+    # pruning deletes only what it needs, oldest first; without prune_oldest nothing is deleted
+    assert kept == ([False, True, True] if prune else [True, True, True]), kept  # 3 MB free + 3 freed >= 4

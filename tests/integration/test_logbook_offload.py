@@ -1,0 +1,122 @@
+"""Offload over real HTTP on 127.0.0.1 (ephemeral port): `logs serve` lists and serves only
+finished segments, honours Range, refuses writes; `logs pull` copies with a sha256 check, resumes
+a partial copy with a Range request, and never fetches a segment still being written."""
+
+from __future__ import annotations
+
+import hashlib
+import threading
+import urllib.error
+import urllib.request
+from dataclasses import replace
+
+import pytest
+
+from aerodisp.cli import main
+from aerodisp.config import LogbookConfig
+from aerodisp.logbook import offload
+from aerodisp.logbook.recorder import Recorder
+from aerodisp.logbook.synth import Workload, feed_fast, session
+
+
+@pytest.fixture
+def payload(tmp_path):
+    """Two finished segments and one still recording, served on an ephemeral port."""
+    d = tmp_path / "payload"
+    cfg = replace(LogbookConfig(), reserve_mb=0.0, record_on_start=False, full_frame_hz=0.0)
+    rec = Recorder(cfg, d, session())
+    wl = Workload(n_targets=2)
+    for _ in range(2):
+        rec.start_segment("t")
+        feed_fast(rec, wl, 60)
+        rec.stop_segment("t")
+    rec.start_segment("live")
+    feed_fast(rec, wl, 30)
+    srv = offload.make_server(d, "127.0.0.1", 0)
+    ranges: list[str] = []
+    orig = srv.RequestHandlerClass._file
+
+    def spy(self, path, size, head_only):
+        ranges.append(self.headers.get("Range") or "")
+        orig(self, path, size, head_only)
+
+    srv.RequestHandlerClass._file = spy
+    t = threading.Thread(target=srv.serve_forever, daemon=True)
+    t.start()
+    yield d, f"http://127.0.0.1:{srv.server_address[1]}", rec, ranges
+    srv.shutdown()
+    srv.server_close()
+    rec.close()
+
+
+def test_pull_copies_finished_segments_verified_and_skips_the_live_one(payload, tmp_path, capsys):
+    d, url, rec, ranges = payload
+    live = rec.storage().segment
+    dest = tmp_path / "ground"
+    assert main(["logs", "pull", url, str(dest)]) == 0
+    assert "2 file(s) copied" in capsys.readouterr().out
+    got = sorted(p.name for p in dest.iterdir())
+    assert len(got) == 2 and live not in got
+    for name in got:
+        for f in (d / name).glob("*.mcap"):
+            assert (dest / name / f.name).read_bytes() == f.read_bytes()
+        assert (dest / name / "manifest.json").read_text() == (d / name / "manifest.json").read_text()
+    # the live segment is refused even when asked for by name
+    with pytest.raises(urllib.error.HTTPError) as e:
+        urllib.request.urlopen(f"{url}/{live}/part-000.mcap", timeout=5)
+    assert e.value.code == 409
+    with pytest.raises(urllib.error.HTTPError) as e:  # read-only
+        urllib.request.urlopen(urllib.request.Request(f"{url}/{got[0]}/part-000.mcap", data=b"x", method="PUT"),
+                               timeout=5)
+    assert e.value.code in (405, 501)
+    assert main(["logs", "pull", url, str(dest)]) == 0  # again: nothing to copy
+    assert "0 file(s) copied" in capsys.readouterr().out
+
+
+def test_pull_resumes_with_range_and_checks_sha256(payload, tmp_path):
+    d, url, _rec, ranges = payload
+    dest = tmp_path / "ground"
+    offload.pull(url, dest, log=lambda _m: None)
+    seg = sorted(p for p in dest.iterdir())[0]
+    f = seg / "part-000.mcap"
+    full = f.read_bytes()
+    # an interrupted copy: the first 40 % on disk as .part
+    f.unlink()
+    (seg / "part-000.mcap.part").write_bytes(full[: len(full) * 2 // 5])
+    ranges.clear()
+    lines: list[str] = []
+    offload.pull(url, dest, log=lines.append)
+    assert f.read_bytes() == full and not (seg / "part-000.mcap.part").exists()
+    assert ranges == [f"bytes={len(full) * 2 // 5}-"]
+    assert any("resumed" in ln for ln in lines)
+    # a corrupt partial copy is caught by the sha256 and removed, the copy fails with one line
+    f.unlink()
+    (seg / "part-000.mcap.part").write_bytes(b"\0" * 1000)
+    with pytest.raises(offload.PullError, match="sha256 mismatch"):
+        offload.pull(url, dest, log=lambda _m: None)
+    assert not (seg / "part-000.mcap.part").exists()
+    offload.pull(url, dest, log=lambda _m: None)  # and the next pull gets it right
+    assert hashlib.sha256(f.read_bytes()).hexdigest() == hashlib.sha256(full).hexdigest()
+
+
+def test_range_requests(payload):
+    d, url, _rec, _ = payload
+    seg = sorted(p for p in d.iterdir() if p.is_dir())[0]
+    data = (seg / "part-000.mcap").read_bytes()
+    req = urllib.request.Request(f"{url}/{seg.name}/part-000.mcap", headers={"Range": "bytes=100-199"})
+    with urllib.request.urlopen(req, timeout=5) as r:
+        assert r.status == 206 and r.headers["Content-Range"] == f"bytes 100-199/{len(data)}"
+        assert r.read() == data[100:200]
+    req = urllib.request.Request(f"{url}/{seg.name}/part-000.mcap", headers={"Range": f"bytes={len(data)}-"})
+    with pytest.raises(urllib.error.HTTPError) as e:
+        urllib.request.urlopen(req, timeout=5)
+    assert e.value.code == 416
+    with pytest.raises(urllib.error.HTTPError) as e:
+        urllib.request.urlopen(f"{url}/{seg.name}/../../etc/passwd", timeout=5)
+    assert e.value.code == 404
+
+
+def test_pull_from_nowhere_is_one_line(tmp_path, capsys):
+    assert main(["logs", "pull", "http://127.0.0.1:9/", str(tmp_path / "x"), "--timeout", "2"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "127.0.0.1:9" in err, err

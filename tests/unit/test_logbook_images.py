@@ -1,0 +1,111 @@
+"""Images in the log: the hand-written CDR of foxglove_msgs/msg/RawImage, crop windows clamped at
+the borders, 16UC1 depth in 0.2 mm, and crops that let the sub-pixel centre be found again in
+full-image pixels (crop origin + centre in the crop)."""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import replace
+
+import cv2
+import numpy as np
+import pytest
+
+from aerodisp import messages
+from aerodisp.capture.base import Frame
+from aerodisp.config import LogbookConfig
+from aerodisp.logbook import images
+from aerodisp.logbook.recorder import Recorder
+from aerodisp.logbook.scan import scan
+from aerodisp.logbook.synth import Workload, session
+
+
+def test_cdr_layout_matches_the_ros2_rules_byte_by_byte():
+    px = np.array([[[1, 2, 3], [4, 5, 6]]], dtype=np.uint8)  # 1 row, 2 px, bgr8
+    buf = images.encode_raw_image(3_000_000_007, "ab", "bgr8", px)
+    expect = (b"\x00\x01\x00\x00"  # CDR little endian
+              + struct.pack("<iI", 3, 7)  # Time
+              + struct.pack("<I", 3) + b"ab\x00" + b"\x00"  # frame_id + NUL, padded to 4
+              + struct.pack("<II", 2, 1)  # width, height
+              + struct.pack("<I", 5) + b"bgr8\x00" + b"\x00\x00\x00"  # encoding, padded
+              + struct.pack("<I", 6)  # step
+              + struct.pack("<I", 6) + bytes([1, 2, 3, 4, 5, 6]))  # uint8[] data
+    assert buf == expect
+    img = images.decode_raw_image(buf)
+    assert (img.t_ns, img.frame_id, img.width, img.height, img.encoding, img.step) == (3_000_000_007, "ab", 2, 1,
+                                                                                       "bgr8", 6)
+    assert np.array_equal(img.pixels, px)
+
+
+@pytest.mark.parametrize("fid", ["", "t", "tip@x0=312,y0=200", "x" * 7])
+def test_round_trip_every_padding(fid):
+    d = (np.arange(35, dtype=np.float32).reshape(5, 7) * 3.3 + 700.0)
+    u16 = images.depth_to_16uc1(d)
+    img = images.decode_raw_image(images.encode_raw_image(12, fid, "16UC1", u16))
+    assert img.frame_id == fid and img.pixels.dtype == np.uint16
+    back = images.depth_from_16uc1(img.pixels)
+    assert np.max(np.abs(back - d)) <= 0.1 + 1e-4  # half a 0.2 mm step
+
+
+def test_depth_16uc1_edges():
+    d = np.array([[0.0, -5.0, 0.09, 0.11, 20_000.0]], dtype=np.float32)
+    assert images.depth_to_16uc1(d).tolist() == [[0, 0, 0, 1, 65535]]
+
+
+def test_crop_window_centres_and_clamps():
+    assert images.crop_window(640, 400, 320.0, 200.0, 64) == (288, 168, 64, 64)  # centre (319.5+.5)
+    assert images.crop_window(640, 400, 3.0, 397.0, 64) == (0, 336, 64, 64)  # shifted inside, not shrunk
+    assert images.crop_window(640, 400, 639.0, 0.0, 64) == (576, 0, 64, 64)
+    assert images.crop_window(40, 30, 20.0, 15.0, 64) == (0, 0, 40, 30)  # image smaller than the crop
+    assert images.crop_origin("tip@x0=312,y0=200") == ("tip", 312, 200)
+    with pytest.raises(ValueError):
+        images.crop_origin("tip")
+
+
+def _red_centroid(bgr: np.ndarray) -> tuple[float, float]:
+    hsv = cv2.cvtColor(bgr, cv2.COLOR_BGR2HSV)
+    mask = ((hsv[..., 0] < 12) | (hsv[..., 0] > 168)) & (hsv[..., 1] > 90)
+    ys, xs = np.nonzero(mask)
+    return float(xs.mean()), float(ys.mean())
+
+
+def test_crops_in_the_log_remeasure_to_the_full_image_centre(tmp_path):
+    wl = Workload(n_targets=4, seed=5)
+    cfg = replace(LogbookConfig(), reserve_mb=0.0, record_on_start=True, full_frame_hz=0.0, full_depth_hz=0.0)
+    # a red dot at a sub-pixel position, one of them at the border (its crop is shifted, not cut)
+    rgb = np.full((400, 640, 3), 200, np.uint8)
+    centres = {"a": (100.3, 120.7), "b": (400.6, 250.2), "edge": (11.4, 388.5)}
+    shift = 4
+    for u, v in centres.values():
+        cv2.circle(rgb, (round(u * 2**shift), round(v * 2**shift)), 10 * 2**shift, (30, 30, 220), -1, cv2.LINE_AA,
+                   shift)
+    depth = np.full((400, 640), 750.0, np.float32)
+    full = {k: _red_centroid(rgb[max(0, int(v) - 20):int(v) + 20, max(0, int(u) - 20):int(u) + 20]) for k, (u, v)
+            in centres.items()}
+    with Recorder(cfg, tmp_path, session()) as rec:
+        targets = [messages.TargetSample(k, messages.LOCK_LOCKED, u, v) for k, (u, v) in centres.items()]
+        meas = messages.Measurement(1_000_000_000, 1, targets)
+        rec.put(meas)
+        assert rec.put_frame(Frame(rgb, depth, 1_000_000_000, 1, wl.camera), meas)
+    crops = {}
+    f = next(tmp_path.rglob("*.mcap"))
+
+    def keep(_schema, ch, m):
+        if ch.topic.startswith("/camera/"):
+            crops[ch.topic] = images.decode_raw_image(m.data)
+
+    scan(f, keep)
+    assert set(crops) >= {f"/camera/crop/{k}/{kind}" for k in centres for kind in ("rgb", "depth")}
+    for k, (u, v) in centres.items():
+        img = crops[f"/camera/crop/{k}/rgb"]
+        name, x0, y0 = images.crop_origin(img.frame_id)
+        assert name == k and img.pixels.shape == (64, 64, 3) and img.encoding == "bgr8"
+        assert (x0, y0, 64, 64) == images.crop_window(640, 400, u, v, 64)
+        cu, cv_ = _red_centroid(img.pixels)
+        # the same sub-pixel centre, in full-image pixels, as measured on the full frame
+        fx0, fy0 = max(0, int(u) - 20), max(0, int(v) - 20)
+        assert abs(cu + x0 - (full[k][0] + fx0)) < 1e-6 and abs(cv_ + y0 - (full[k][1] + fy0)) < 1e-6
+        assert abs(cu + x0 - u) < 0.15 and abs(cv_ + y0 - v) < 0.15
+        dimg = crops[f"/camera/crop/{k}/depth"]
+        assert dimg.pixels.shape == (32, 32) and dimg.encoding == "16UC1"
+        assert np.all(images.depth_from_16uc1(dimg.pixels) == 750.0)

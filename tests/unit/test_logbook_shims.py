@@ -1,0 +1,90 @@
+"""The mcap 1.6.0 shims: chunks really are zstd level 1 (byte-identical to zstandard's level-1
+output, and not to level 3), other threads keep mcap's level 3, and the fast message path writes
+exactly the bytes the stock writer writes."""
+
+from __future__ import annotations
+
+import io
+import threading
+
+import zstandard
+from mcap.records import Chunk
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
+
+from aerodisp.logbook import mcap_shims
+from aerodisp.logbook.synth import Workload
+
+
+def _image_messages(n: int) -> list[bytes]:
+    wl = Workload(n_targets=2, seed=3)
+    return [wl.rgb_pool[i % len(wl.rgb_pool)][40 + i % 50:104 + i % 50, 60:124].tobytes() for i in range(n)]
+
+
+def _write(msgs: list[bytes], fast: bool) -> bytes:
+    out = io.BytesIO()
+    w = Writer(out, chunk_size=64 * 1024, compression=CompressionType.ZSTD)
+    add = None
+    if fast:
+        assert mcap_shims.speed_up(w)
+        add = mcap_shims.FastAdd(w)
+    w.start()
+    sid = w.register_schema("s", "jsonschema", b"{}")
+    cid = w.register_channel("/img", "cdr", sid)
+    for i, m in enumerate(msgs):
+        t = 1_000_000_000 + i * 16_666_667
+        if add:
+            add(cid, t, m, i)
+        else:
+            w.add_message(cid, t, m, t, i)
+    w.finish()
+    return out.getvalue()
+
+
+def _chunks(data: bytes) -> list[Chunk]:
+    return [r for r in StreamReader(io.BytesIO(data), emit_chunks=True).records if isinstance(r, Chunk)]
+
+
+def _decompressed(c: Chunk) -> bytes:
+    return zstandard.ZstdDecompressor().decompress(c.data, max_output_size=c.uncompressed_size)
+
+
+def _in_thread(fn):
+    box = {}
+    t = threading.Thread(target=lambda: box.setdefault("v", fn()))
+    t.start()
+    t.join()
+    return box["v"]
+
+
+def test_chunks_are_zstd_level_1_in_the_writer_thread_and_level_3_elsewhere():
+    msgs = _image_messages(60)
+
+    def level1_file():
+        assert mcap_shims.use_level_in_this_thread(1) == 1
+        return _write(msgs, fast=True)
+
+    f1 = _in_thread(level1_file)
+    f3 = _in_thread(lambda: _write(msgs, fast=True))  # a thread that never asked: mcap's level 3
+    c1, c3 = _chunks(f1), _chunks(f3)
+    assert len(c1) == len(c3) >= 10
+    lvl1 = zstandard.ZstdCompressor(level=1)
+    lvl3 = zstandard.ZstdCompressor(level=3)
+    differ = 0
+    for a, b in zip(c1, c3, strict=True):
+        raw = _decompressed(a)
+        assert raw == _decompressed(b)
+        assert a.data == lvl1.compress(raw)
+        assert b.data == lvl3.compress(raw)
+        differ += a.data != b.data
+    assert differ >= 0.8 * len(c1)  # the levels really produce different streams on image data
+    size1, size3 = sum(len(c.data) for c in c1), sum(len(c.data) for c in c3)
+    assert size3 < size1 < 1.15 * size3, (size1, size3)
+
+
+def test_fast_message_path_writes_the_stock_writers_bytes():
+    msgs = _image_messages(40) + [b"", b"x" * 3, b"y" * 70_000]
+    stock = _in_thread(lambda: _write(msgs, fast=False))
+    fast = _in_thread(lambda: _write(msgs, fast=True))
+    assert fast == stock
+    assert mcap_shims.shim_active()
