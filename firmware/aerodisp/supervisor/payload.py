@@ -124,14 +124,12 @@ class Payload:
         return Pipeline(source.camera, targets, self.cfg.measure), targets
 
     def _session(self) -> SessionInfo:
-        camera_text = ""
-        if self.scenario is not None:
-            camera_text = _read_text(Path(getattr(self.scenario, "camera_path", "")) or Path("/nonexistent"))
-        if not camera_text:
-            camera_text = _read_text(self.cfg.resolve(self.cfg.rig.camera))
+        camera_path = self.cfg.resolve(self.cfg.rig.camera)
+        if self.scenario is not None and self.scenario.camera_path:
+            camera_path = Path(self.scenario.camera_path)
         return SessionInfo(t_mono_ns=now_ns(), software_version=__version__,
                            config_toml=_read_text(Path(self.cfg.source)) if self.cfg.source else "",
-                           camera_toml=camera_text, targets_toml=self._targets_text, rig=self.rig)
+                           camera_toml=_read_text(camera_path), targets_toml=self._targets_text, rig=self.rig)
 
     def _start_autopilot_sim(self) -> None:
         sa = self.cfg.sim_autopilot
@@ -163,9 +161,12 @@ class Payload:
         mc = self.cfg.mavlink
         self.link = AutopilotLink(mc, on_record=self._on_link_record)
         if self.recorder is not None:
-            from aerodisp.mavlink.camera import CameraComponent
+            from aerodisp.mavlink.camera import CameraComponent, CameraInfo
 
-            self.camera = CameraComponent(self.link.encoder(mc.camera_component), self.recorder)
+            cam = self.source.camera
+            model = self.scenario.camera.name if self.scenario is not None else "OAK-D Pro"
+            info = CameraInfo(model=f"{model} (aerodisp)"[:32], resolution_h_px=cam.width, resolution_v_px=cam.height)
+            self.camera = CameraComponent(self.link.encoder(mc.camera_component), self.recorder, info)
             self.link.add_handler(self.camera.handle)
             self.link.add_ticker(self.camera.tick, 10.0)
         if self.cfg.downlink.enabled:
