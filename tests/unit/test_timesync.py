@@ -103,6 +103,16 @@ def test_reboot_detected_and_sync_restarts():
     assert ts.reboots == 2 and not ts.synced
 
 
+def test_forward_jump_restarts_sync_without_counting_a_reboot():
+    rng = np.random.default_rng(6)
+    ts = TimeSync()
+    t = run_trips(ts, Clock(drift_ppm=0.0), rng, T0_NS, 3.0)
+    other = Clock(drift_ppm=0.0, boot_mono_ns=BOOT0_NS - 3_600_000_000_000)  # up an hour longer
+    t = run_trips(ts, other, rng, t, 3.0)
+    est, _ = ts.to_boot_ns(t)
+    assert ts.reboots == 0 and abs(est - other.boot(t)) < 500_000
+
+
 def test_foreign_and_unmatched_replies_ignored():
     ts = TimeSync()
     assert ts.on_reply(123_456, 999, 200_000) is None  # never requested by us

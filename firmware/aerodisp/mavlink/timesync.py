@@ -18,7 +18,9 @@ the centre) with a slope somewhere in the range the bounds allow (range / sqrt(1
 away from the centre).
 
 A reboot shows as the boot clock jumping back: a reply (or a message's time_boot_ms) more than
-REBOOT_JUMP_NS earlier than the estimate predicts. Then every sample is dropped.
+REBOOT_JUMP_NS earlier than the estimate predicts. Then every sample is dropped (also when a
+TIMESYNC reply is that far ahead: a different autopilot behind a reconnected port). A message's
+time_boot_ms is only checked for going back (it arrives late, never early).
 """
 
 from __future__ import annotations
@@ -87,10 +89,11 @@ class TimeSync:
             if rtt < 0:
                 return None
             t_mid = ts1_ns + rtt // 2
-            reboot = self._jumped_back(tc1_ns, t_mid)
-            if reboot:
+            jump = self._jump(tc1_ns, t_mid)
+            reboot = jump < 0
+            if jump:  # back: a reboot; forward: another autopilot behind a reconnected port
                 self._forget()
-                self.reboots += 1
+                self.reboots += reboot
             s = _Sample(t_mid, rtt, tc1_ns - t_mid)
             self._samples.append(s)
             while self._samples and self._samples[0].t_mid_ns < t_mid - self.window_ns:
@@ -106,7 +109,7 @@ class TimeSync:
     def check_boot_ms(self, time_boot_ms: int, t_recv_ns: int) -> bool:
         """A message's time_boot_ms: True (and everything reset) if the boot clock went back."""
         with self._lock:
-            if not self._jumped_back(time_boot_ms * 1_000_000, t_recv_ns):
+            if self._jump(time_boot_ms * 1_000_000, t_recv_ns) >= 0:
                 return False
             self._forget()
             self.reboots += 1
@@ -175,11 +178,12 @@ class TimeSync:
         self._a = self._b = 0.0
         self._utc_minus_mono.clear()
 
-    def _jumped_back(self, boot_ns: int, t_mono_ns: int) -> bool:
+    def _jump(self, boot_ns: int, t_mono_ns: int) -> int:
+        """-1 if boot_ns is more than REBOOT_JUMP_NS behind the prediction, +1 if that far ahead."""
         if not self._have:
-            return False
-        predicted = t_mono_ns + self._offset_at(t_mono_ns)[0]
-        return boot_ns < predicted - REBOOT_JUMP_NS
+            return 0
+        d = boot_ns - (t_mono_ns + self._offset_at(t_mono_ns)[0])
+        return -1 if d < -REBOOT_JUMP_NS else (1 if d > REBOOT_JUMP_NS else 0)
 
     def _offset_at(self, t_ns: int) -> tuple[float, float]:
         off = self._a + self._b * (t_ns - self._t_ref)
