@@ -44,7 +44,9 @@ class LinkStatus:
     last_heartbeat_age_s: float | None
     stream_rates_hz: dict[str, float] = field(default_factory=dict)
     tx_errors: int = 0
-    handler_errors: int = 0
+    handler_errors: int = 0  # exceptions in registered handlers and on_record
+    timer_errors: int = 0  # exceptions in timer jobs and registered tickers
+    dispatch_errors: int = 0  # decoded messages the link's own handling failed on
     connection: str = ""
     use_message_interval: bool = True
 
@@ -83,13 +85,13 @@ class AutopilotLink:
         self.requester = StreamRequester(cfg.streams_hz())
         self._lock = threading.Lock()
         self._encoders: list[_Encoder] = []
+        self.autopilot_sysid: int | None = None
+        self.autopilot_compid = mavlink2.MAV_COMP_ID_AUTOPILOT1
         self._mav = self.encoder(cfg.companion_component)
         self._handlers: list[Callable[[Any, int], None]] = []
         self._tickers: list[list] = []  # [fn, period_ns, next_ns]
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
-        self.autopilot_sysid: int | None = None
-        self.autopilot_compid = mavlink2.MAV_COMP_ID_AUTOPILOT1
         self._state = "connecting"
         self._last_hb_ns: int | None = None
         self._last_rx_ns: int | None = None
@@ -100,6 +102,8 @@ class AutopilotLink:
         self.reconnects = 0
         self.reboots = 0
         self.handler_errors = 0
+        self.dispatch_errors = 0  # messages our own handling choked on (counted, never raised)
+        self.timer_errors = 0
 
     # ------------------------------------------------------------------ public API
     def start(self) -> None:
@@ -119,9 +123,9 @@ class AutopilotLink:
         self.transport.close()
 
     def encoder(self, component_id: int) -> mavlink2.MAVLink:
-        src = self.autopilot_sysid if getattr(self, "autopilot_sysid", None) else self.cfg.source_system
-        enc = _Encoder(_LinkFile(self), src, component_id)
         with self._lock:
+            src = self.autopilot_sysid if self.autopilot_sysid is not None else self.cfg.source_system
+            enc = _Encoder(_LinkFile(self), src, component_id)
             self._encoders.append(enc)
         return enc
 
@@ -142,7 +146,8 @@ class AutopilotLink:
                           rx_bytes=self.rx_bytes, rx_errors=self.parser.errors, tx_msgs=self.tx_msgs,
                           reconnects=self.reconnects, reboots=self.reboots, last_heartbeat_age_s=age,
                           stream_rates_hz=self.rates.rates(now), tx_errors=self.tx_errors,
-                          handler_errors=self.handler_errors, connection=str(self.transport.ep),
+                          handler_errors=self.handler_errors, timer_errors=self.timer_errors,
+                          dispatch_errors=self.dispatch_errors, connection=str(self.transport.ep),
                           use_message_interval=self.requester.use_interval)
 
     @property
@@ -212,7 +217,10 @@ class AutopilotLink:
                 if msgs:
                     self.transport.accept_peer()
             for m in msgs:
-                self._dispatch(m, t_rx)
+                try:
+                    self._dispatch(m, t_rx)
+                except Exception:  # noqa: BLE001 - a message that breaks our own handling is bad input
+                    self.dispatch_errors += 1
 
     def _schedule_reopen(self) -> None:
         if self._reopen_at_ns is None:
@@ -290,35 +298,34 @@ class AutopilotLink:
         self._event(messages.SEV_WARNING, f"autopilot reboot detected ({why}); streams requested again")
 
     def _timer_loop(self) -> None:
-        hb_period = 1_000_000_000
         ts_period = int(1e9 / self.cfg.timesync_hz)
         t = now_ns()
-        next_hb, next_ts, next_req, next_wd = t, t + ts_period // 2, t, t
+        # [job, period_ns, next_ns]: own jobs first, then the registered tickers
+        jobs = [[self._send_heartbeat, 1_000_000_000, t], [self._send_timesync, ts_period, t + ts_period // 2],
+                [self._request_streams, 250_000_000, t], [self._watchdog, 100_000_000, t]]
         while not self._stop.is_set():
             t = now_ns()
-            if t >= next_hb:
-                next_hb += hb_period
-                self._mav.heartbeat_send(mavlink2.MAV_TYPE_ONBOARD_CONTROLLER, mavlink2.MAV_AUTOPILOT_INVALID,
-                                         0, 0, mavlink2.MAV_STATE_ACTIVE)
-            if t >= next_ts:
-                next_ts += ts_period
-                if self.autopilot_sysid is not None:
-                    self._mav.timesync_send(0, self.timesync.request(now_ns()))
-            if t >= next_req:
-                next_req = t + 250_000_000
-                if self.autopilot_sysid is not None and self._state == "up":
-                    self.requester.tick(t, self.rates, self._mav, self.autopilot_sysid, self.autopilot_compid)
-            if t >= next_wd:
-                next_wd = t + 100_000_000
-                self._watchdog(t)
-            for tk in self._tickers:
-                if t >= tk[2]:
-                    tk[2] = max(tk[2] + tk[1], t)
-                    try:
-                        tk[0](t)
-                    except Exception:  # noqa: BLE001
-                        self.handler_errors += 1
+            for job in jobs + self._tickers:
+                if t < job[2]:
+                    continue
+                job[2] = max(job[2] + job[1], t)
+                try:
+                    job[0](t)
+                except Exception:  # noqa: BLE001 - the timer must outlive any one job
+                    self.timer_errors += 1
             self._stop.wait(TIMER_STEP_S)
+
+    def _send_heartbeat(self, t: int) -> None:
+        self._mav.heartbeat_send(mavlink2.MAV_TYPE_ONBOARD_CONTROLLER, mavlink2.MAV_AUTOPILOT_INVALID,
+                                 0, 0, mavlink2.MAV_STATE_ACTIVE)
+
+    def _send_timesync(self, t: int) -> None:
+        if self.autopilot_sysid is not None:
+            self._mav.timesync_send(0, self.timesync.request(now_ns()))
+
+    def _request_streams(self, t: int) -> None:
+        if self.autopilot_sysid is not None and self._state == "up":
+            self.requester.tick(t, self.rates, self._mav, self.autopilot_sysid, self.autopilot_compid)
 
     def _watchdog(self, t: int) -> None:
         timeout_ns = int(self.cfg.link_timeout_s * 1e9)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import collections
 import math
+import threading
 from dataclasses import dataclass
 
 from aerodisp.mavlink import mavlink2
@@ -114,22 +115,24 @@ class MavParser:
 
 
 class RateMeter:
-    """Arrival rate per message name over a sliding window: (n - 1) / span of the arrivals."""
+    """Arrival rate per message name over a sliding window: (n - 1) / span of the arrivals.
+    Marked from the rx thread, read from the timer thread and status(): locked."""
 
     def __init__(self, window_s: float = 3.0):
         self.window_ns = int(window_s * 1e9)
         self._t: dict[str, collections.deque[int]] = {}
+        self._lock = threading.Lock()
 
     def mark(self, name: str, t_ns: int) -> None:
-        d = self._t.get(name)
-        if d is None:
-            d = self._t[name] = collections.deque()
-        d.append(t_ns)
-        while d and d[0] < t_ns - self.window_ns:
-            d.popleft()
+        with self._lock:
+            d = self._t.get(name)
+            if d is None:
+                d = self._t[name] = collections.deque()
+            d.append(t_ns)
+            while d and d[0] < t_ns - self.window_ns:
+                d.popleft()
 
-    def rate_hz(self, name: str, now_ns: int) -> float:
-        d = self._t.get(name)
+    def _rate(self, d: collections.deque[int], now_ns: int) -> float:
         if not d or d[-1] < now_ns - self.window_ns:
             return 0.0
         times = [t for t in d if t >= now_ns - self.window_ns]
@@ -137,11 +140,19 @@ class RateMeter:
             return 0.0  # a burst (e.g. ACKs of a request round) is not a rate
         return (len(times) - 1) / ((times[-1] - times[0]) / 1e9)
 
+    def rate_hz(self, name: str, now_ns: int) -> float:
+        with self._lock:
+            d = self._t.get(name)
+            return self._rate(d, now_ns) if d is not None else 0.0
+
     def rates(self, now_ns: int) -> dict[str, float]:
-        return {k: round(self.rate_hz(k, now_ns), 2) for k in self._t if self.rate_hz(k, now_ns) > 0}
+        with self._lock:
+            out = {k: round(self._rate(d, now_ns), 2) for k, d in self._t.items()}
+        return {k: v for k, v in out.items() if v > 0}
 
     def clear(self) -> None:
-        self._t.clear()
+        with self._lock:
+            self._t.clear()
 
 
 def interval_us(hz: float) -> int:

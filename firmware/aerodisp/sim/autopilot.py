@@ -139,11 +139,16 @@ class SimAutopilot:
         self.forwarded = 0
         self._thread: threading.Thread | None = None
         self._next_hb = t0
-        for name, conn in (("companion", p.companion), ("gcs", p.gcs)):
-            if conn:
-                t = make_transport(conn)
-                t.open()
-                self.links.append(SimLink(name, t, self))
+        try:
+            for name, conn in (("companion", p.companion), ("gcs", p.gcs)):
+                if conn:
+                    t = make_transport(conn)
+                    t.open()
+                    self.links.append(SimLink(name, t, self))
+        except (TransportError, ValueError):
+            for lk in self.links:
+                lk.t.close()
+            raise
         self._truth("boot")
 
     # --------------------------------------------------------------------- clock
