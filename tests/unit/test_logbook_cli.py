@@ -58,7 +58,7 @@ def test_list_info_verify_on_a_segment(capsys, logs):
     counts = {ln.split()[0]: int(ln.split()[1]) for ln in capsys.readouterr().out.splitlines()
               if ln.strip().startswith("/")}
     assert counts["/aerodisp/measurement"] == N_FRAMES and counts["/session/info"] == 1
-    assert all(counts[f"/camera/crop/t{i}/{k}"] == N_FRAMES for i in range(N_TARGETS) for k in ("rgb", "depth"))
+    assert counts["/camera/crops/rgb"] == counts["/camera/crops/depth"] == N_FRAMES
     assert counts["/mavlink/raw"] == 3 * N_FRAMES
     assert main(["logs", "verify", str(logs)]) == 0
     assert "OK" in capsys.readouterr().out

@@ -69,9 +69,11 @@ def _red_centroid(bgr: np.ndarray) -> tuple[float, float]:
     return float(xs.mean()), float(ys.mean())
 
 
-def test_crops_in_the_log_remeasure_to_the_full_image_centre(tmp_path):
+@pytest.mark.parametrize("layout", ["mosaic", "per_target"])
+def test_crops_in_the_log_remeasure_to_the_full_image_centre(tmp_path, layout):
     wl = Workload(n_targets=4, seed=5)
-    cfg = replace(LogbookConfig(), reserve_mb=0.0, record_on_start=True, full_frame_hz=0.0, full_depth_hz=0.0)
+    cfg = replace(LogbookConfig(), reserve_mb=0.0, record_on_start=True, full_frame_hz=0.0, full_depth_hz=0.0,
+                  crop_layout=layout)
     # a red dot at a sub-pixel position, one of them at the border (its crop is shifted, not cut)
     rgb = np.full((400, 640, 3), 200, np.uint8)
     centres = {"a": (100.3, 120.7), "b": (400.6, 250.2), "edge": (11.4, 388.5)}
@@ -87,25 +89,34 @@ def test_crops_in_the_log_remeasure_to_the_full_image_centre(tmp_path):
         meas = messages.Measurement(1_000_000_000, 1, targets)
         rec.put(meas)
         assert rec.put_frame(Frame(rgb, depth, 1_000_000_000, 1, wl.camera), meas)
-    crops = {}
+    crops: dict[tuple[str, str], tuple] = {}
+    topics: set[str] = set()
     f = next(tmp_path.rglob("*.mcap"))
 
     def keep(_schema, ch, m):
         if ch.topic.startswith("/camera/"):
-            crops[ch.topic] = images.decode_raw_image(m.data)
+            topics.add(ch.topic)
+            img = images.decode_raw_image(m.data)
+            kind = "depth" if img.encoding == "16UC1" else "rgb"
+            for name, x0, y0, px in images.tiles(img):
+                crops[(name, kind)] = (x0, y0, px)
 
     scan(f, keep)
-    assert set(crops) >= {f"/camera/crop/{k}/{kind}" for k in centres for kind in ("rgb", "depth")}
+    if layout == "mosaic":
+        assert topics == {"/camera/crops/rgb", "/camera/crops/depth"}
+    else:
+        assert topics == {f"/camera/crop/{k}/{kind}" for k in centres for kind in ("rgb", "depth")}
+    assert set(crops) == {(k, kind) for k in centres for kind in ("rgb", "depth")}
     for k, (u, v) in centres.items():
-        img = crops[f"/camera/crop/{k}/rgb"]
-        name, x0, y0 = images.crop_origin(img.frame_id)
-        assert name == k and img.pixels.shape == (64, 64, 3) and img.encoding == "bgr8"
+        x0, y0, px = crops[(k, "rgb")]
+        assert px.shape == (64, 64, 3)
         assert (x0, y0, 64, 64) == images.crop_window(640, 400, u, v, 64)
-        cu, cv_ = _red_centroid(img.pixels)
+        assert np.array_equal(px, rgb[y0:y0 + 64, x0:x0 + 64])  # lossless
+        cu, cv_ = _red_centroid(px)
         # the same sub-pixel centre, in full-image pixels, as measured on the full frame
         fx0, fy0 = max(0, int(u) - 20), max(0, int(v) - 20)
         assert abs(cu + x0 - (full[k][0] + fx0)) < 1e-6 and abs(cv_ + y0 - (full[k][1] + fy0)) < 1e-6
         assert abs(cu + x0 - u) < 0.15 and abs(cv_ + y0 - v) < 0.15
-        dimg = crops[f"/camera/crop/{k}/depth"]
-        assert dimg.pixels.shape == (32, 32) and dimg.encoding == "16UC1"
-        assert np.all(images.depth_from_16uc1(dimg.pixels) == 750.0)
+        dx0, dy0, dpx = crops[(k, "depth")]
+        assert dpx.shape == (32, 32) and (dx0, dy0, 32, 32) == images.crop_window(640, 400, u, v, 32)
+        assert np.all(images.depth_from_16uc1(dpx) == 750.0)

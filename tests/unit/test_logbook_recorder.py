@@ -124,4 +124,4 @@ def test_full_frames_at_their_low_rates(tmp_path):
         feed_fast(rec, Workload(n_targets=1), 180, t0_ns=10**12)  # 3 s at 60 Hz
     rep = scan(next(tmp_path.rglob("*.mcap")))
     assert rep.counts["/camera/full/rgb"] == 3 and rep.counts["/camera/full/depth"] == 15
-    assert rep.counts["/camera/crop/t0/rgb"] == rep.counts["/camera/crop/t0/depth"] == 180
+    assert rep.counts["/camera/crops/rgb"] == rep.counts["/camera/crops/depth"] == 180

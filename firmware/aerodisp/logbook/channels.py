@@ -20,8 +20,13 @@ FULL_FRAME_ID = "full"
 
 
 def crop_topic(target: str, kind: str) -> str:
-    """Topic of one target's crops; kind is "rgb" or "depth"."""
+    """Topic of one target's crops (crop_layout "per_target"); kind is "rgb" or "depth"."""
     return f"/camera/crop/{target}/{kind}"
+
+
+def mosaic_topic(kind: str) -> str:
+    """Topic of the per-frame mosaic of every target's crop (crop_layout "mosaic")."""
+    return f"/camera/crops/{kind}"
 
 
 @dataclass(frozen=True, slots=True)

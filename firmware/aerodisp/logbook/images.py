@@ -4,7 +4,11 @@ base64), so crops and full frames open in Foxglove's Image panel.
 
 Crops keep their place in the full image: `frame_id` is "<target>@x0=<col>,y0=<row>" (the crop's
 top-left pixel in full-image pixel coordinates), so a sub-pixel centre found in the crop is
-(u_crop + x0, v_crop + y0) in the full image, and the measurement can be redone offline.
+(u_crop + x0, v_crop + y0) in the full image, and the measurement can be redone offline. With the
+"mosaic" crop layout (the default) all targets' crops of one frame are one image, tiles side by
+side in the order of the frame_id's ";"-separated entries: one message per frame instead of one per
+target (the per-message cost was most of the logger's Python time), and Foxglove shows every target
+at once. `tiles()` splits either layout back into crops.
 
 RGB is "bgr8" (OpenCV order, lossless). Depth is "16UC1" in units of 0.2 mm (value = mm * 5,
 0 = no depth, saturating at 13107 mm): a quantisation of 0.058 mm RMS, far below the stereo noise,
@@ -36,6 +40,7 @@ RAW_IMAGE_SCHEMA = (
 DEPTH_UNITS_PER_MM = 5  # 16UC1 depth value = mm * 5 (0.2 mm steps)
 DEPTH_MAX_MM = 65535 / DEPTH_UNITS_PER_MM
 _CDR_LE = b"\x00\x01\x00\x00"  # encapsulation: plain CDR, little endian
+MOSAIC_SEP = ";"  # target names must not contain ";" or "@"
 _ORIGIN_RE = re.compile(r"^(?P<name>.*)@x0=(?P<x0>-?\d+),y0=(?P<y0>-?\d+)$")
 _BYTES_PER_PIXEL = {"bgr8": 3, "rgb8": 3, "mono8": 1, "16UC1": 2, "mono16": 2, "32FC1": 4}
 _DTYPE = {"bgr8": np.uint8, "rgb8": np.uint8, "mono8": np.uint8, "16UC1": np.uint16, "mono16": np.uint16,
@@ -115,16 +120,37 @@ def origin_frame_id(name: str, x0: int, y0: int) -> str:
     return f"{name}@x0={x0},y0={y0}"
 
 
-def crop_window(width: int, height: int, u_px: float, v_px: float, size_px: int) -> tuple[int, int, int, int]:
-    """(x0, y0, w, h) of a size_px square centred on (u, v), shifted (not shrunk) to stay inside the
-    image; shrunk only when the image itself is smaller than the crop."""
+def crop_windows(width: int, height: int, u_px: list[float], v_px: list[float],
+                 size_px: int) -> tuple[list[int], list[int], int, int]:
+    """(x0s, y0s, w, h) of size_px squares centred on each (u, v), shifted (not shrunk) to stay inside
+    the image; shrunk only when the image itself is smaller than the crop. Plain Python: for a
+    handful of targets it is several times cheaper than numpy's per-call overhead."""
     w = min(size_px, width)
     h = min(size_px, height)
-    x0 = int(round(u_px - (w - 1) / 2.0))
-    y0 = int(round(v_px - (h - 1) / 2.0))
-    x0 = min(max(x0, 0), width - w)
-    y0 = min(max(y0, 0), height - h)
+    cx, cy = (w - 1) / 2.0, (h - 1) / 2.0
+    x0 = [min(max(round(u - cx), 0), width - w) for u in u_px]
+    y0 = [min(max(round(v - cy), 0), height - h) for v in v_px]
     return x0, y0, w, h
+
+
+def crop_window(width: int, height: int, u_px: float, v_px: float, size_px: int) -> tuple[int, int, int, int]:
+    x0, y0, w, h = crop_windows(width, height, [u_px], [v_px], size_px)
+    return x0[0], y0[0], w, h
+
+
+def mosaic_frame_id(names: list[str], x0s: list[int], y0s: list[int]) -> str:
+    """frame_id of a mosaic of crops: 'a@x0=1,y0=2;b@x0=3,y0=4', tile k at columns [k*w, (k+1)*w)."""
+    return MOSAIC_SEP.join(f"{n}@x0={x},y0={y}" for n, x, y in zip(names, x0s, y0s, strict=True))
+
+
+def tiles(img: RawImage) -> list[tuple[str, int, int, np.ndarray]]:
+    """The crops in a crop image (a mosaic, or a single crop): (target, x0, y0, pixels), where pixel
+    (col, row) of a crop is (col + x0, row + y0) in the full image."""
+    parts = [crop_origin(p) for p in img.frame_id.split(MOSAIC_SEP)]
+    if img.width % len(parts):
+        raise ValueError(f"crop image {img.width} px wide does not split into {len(parts)} tiles")
+    tw = img.width // len(parts)
+    return [(name, x0, y0, img.pixels[:, k * tw:(k + 1) * tw]) for k, (name, x0, y0) in enumerate(parts)]
 
 
 def depth_to_16uc1(depth_mm: np.ndarray) -> np.ndarray:
@@ -132,7 +158,8 @@ def depth_to_16uc1(depth_mm: np.ndarray) -> np.ndarray:
     Frames carry 0, never NaN, where there is no depth (capture.base.Frame)."""
     d = depth_mm * float(DEPTH_UNITS_PER_MM)
     d += 0.5
-    np.clip(d, 0.0, 65535.0, out=d)
+    np.minimum(d, 65535.0, out=d)  # np.clip costs several times more on small crops
+    np.maximum(d, 0.0, out=d)
     return d.astype(np.uint16)
 
 

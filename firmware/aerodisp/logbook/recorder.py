@@ -22,6 +22,8 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from aerodisp import __version__, messages
 from aerodisp.capture.base import Frame
 from aerodisp.config import LogbookConfig
@@ -308,24 +310,37 @@ class Recorder:
 
     def _write_frame(self, frame: Frame, meas: messages.Measurement) -> None:
         t, seq, rgb, depth = frame.t_mono_ns, frame.seq, frame.rgb, frame.depth_mm
-        h, w = rgb.shape[:2]
-        cr, cd = self.cfg.crop_rgb_px, self.cfg.crop_depth_px
-        for ts in meas.targets:
-            if ts.u_px is None or ts.v_px is None:
-                continue
-            x0, y0, cw, ch = images.crop_window(w, h, ts.u_px, ts.v_px, cr)
-            self._write_image(chs.crop_topic(ts.name, "rgb"), False, t, seq, images.origin_frame_id(ts.name, x0, y0),
-                              rgb[y0:y0 + ch, x0:x0 + cw])
+        seen = [ts for ts in meas.targets if ts.u_px is not None and ts.v_px is not None]
+        if seen:
+            h, w = rgb.shape[:2]
+            names = [ts.name for ts in seen]
+            u = [ts.u_px for ts in seen]
+            v = [ts.v_px for ts in seen]
+            self._write_crops(names, rgb, u, v, self.cfg.crop_rgb_px, False, t, seq)
             if depth is not None:
                 dh, dw = depth.shape[:2]
-                x0, y0, cw, ch = images.crop_window(dw, dh, ts.u_px * dw / w, ts.v_px * dh / h, cd)
-                self._write_image(chs.crop_topic(ts.name, "depth"), True, t, seq,
-                                  images.origin_frame_id(ts.name, x0, y0), depth[y0:y0 + ch, x0:x0 + cw])
+                if (dh, dw) != (h, w):  # on the RGB grid by contract; scaled in case a source delivers it smaller
+                    u, v = [x * dw / w for x in u], [y * dh / h for y in v]
+                self._write_crops(names, depth, u, v, self.cfg.crop_depth_px, True, t, seq)
         full_id = images.origin_frame_id(chs.FULL_FRAME_ID, 0, 0)
         if self._rate_rgb.due(t):
             self._write_image(chs.FULL_RGB_TOPIC, False, t, seq, full_id, rgb)
         if depth is not None and self._rate_depth.due(t):
             self._write_image(chs.FULL_DEPTH_TOPIC, True, t, seq, full_id, depth)
+
+    def _write_crops(self, names: list[str], img: np.ndarray, u: list[float], v: list[float], size_px: int,
+                     depth: bool, t: int, seq: int) -> None:
+        x0s, y0s, cw, ch = images.crop_windows(img.shape[1], img.shape[0], u, v, size_px)
+        kind = "depth" if depth else "rgb"
+        if self.cfg.crop_layout == "mosaic":
+            mosaic = np.empty((ch, cw * len(names)) + img.shape[2:], img.dtype)
+            for k, (x0, y0) in enumerate(zip(x0s, y0s, strict=True)):
+                mosaic[:, k * cw:(k + 1) * cw] = img[y0:y0 + ch, x0:x0 + cw]
+            self._write_image(chs.mosaic_topic(kind), depth, t, seq, images.mosaic_frame_id(names, x0s, y0s), mosaic)
+            return
+        for name, x0, y0 in zip(names, x0s, y0s, strict=True):
+            self._write_image(chs.crop_topic(name, kind), depth, t, seq, images.origin_frame_id(name, x0, y0),
+                              img[y0:y0 + ch, x0:x0 + cw])
 
     # ---- segments and files ------------------------------------------------------------------
 

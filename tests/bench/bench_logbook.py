@@ -1,0 +1,69 @@
+"""Recorder cost on the reference workload, in real time (the writer's wake-ups are part of its cost):
+8 targets at 60 Hz, each with a 64x64 RGB crop and a 32x32 depth crop, a full 640x400 depth frame at
+5 Hz, 200 MAVLink messages per second, time-sync samples and the measurement records. Full RGB
+frames are off (full_frame_hz = 0): they are not part of the reference workload.
+
+logger_cpu_ms_per_s: CPU of the writer thread (time.thread_time in that thread, which is all the
+    logging work: crops, encoding, zstd-1, CRC, sha256, write, fsync) per second of data.
+logger_process_cpu_ms_per_s: the whole process (adds the synthetic producer), for comparison.
+logger_mb_per_s: bytes written to disk per second of data (MB = 1e6 bytes).
+
+Three trials of 5 s; the CPU figures are the minimum over the trials (on a shared 2-core machine
+other processes only ever add to a thread's CPU time, through cache and core contention), the
+median is reported beside it (logger_cpu_ms_per_s_median).
+"""
+
+from __future__ import annotations
+
+import shutil
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+from aerodisp.config import LogbookConfig
+from aerodisp.logbook.recorder import Recorder
+from aerodisp.logbook.synth import Workload, feed, session
+
+DURATION_S = 5.0
+TRIALS = 3
+
+
+def _trial() -> dict:
+    d = Path(tempfile.mkdtemp(prefix="bench_logbook_"))
+    try:
+        cfg = replace(LogbookConfig(), reserve_mb=0.0, full_frame_hz=0.0, full_depth_hz=5.0, crop_rgb_px=64,
+                      crop_depth_px=32)
+        wl = Workload(n_targets=8)
+        rec = Recorder(cfg, d, session())
+        c0, t0 = time.process_time(), time.monotonic()
+        frames = feed(rec, wl, DURATION_S, fps=60.0, mavlink_hz=200.0)
+        rec.close()
+        wall = time.monotonic() - t0
+        proc = time.process_time() - c0
+        s = rec.stats()
+        data_s = frames / 60.0
+        return {"cpu": s["writer_cpu_s"] * 1000 / data_s, "proc": proc * 1000 / wall,
+                "mb": s["written_bytes"] / 1e6 / data_s, "msgs": s["messages"] / data_s, "dropped": s["dropped"],
+                "zstd": s["zstd_level"], "layout": cfg.crop_layout}
+    finally:
+        shutil.rmtree(d, ignore_errors=True)
+
+
+def run() -> dict:
+    trials = [_trial() for _ in range(TRIALS)]
+    cpu = sorted(t["cpu"] for t in trials)
+    return {
+        "logger_cpu_ms_per_s": round(cpu[0], 1),
+        "logger_cpu_ms_per_s_median": round(cpu[len(cpu) // 2], 1),
+        "logger_process_cpu_ms_per_s": round(min(t["proc"] for t in trials), 1),
+        "logger_mb_per_s": round(sum(t["mb"] for t in trials) / len(trials), 2),
+        "logger_messages_per_s": round(trials[0]["msgs"]),
+        "logger_dropped": sum(t["dropped"] for t in trials),
+        "logger_zstd_level": trials[0]["zstd"],
+        "logger_crop_layout": trials[0]["layout"],
+    }
+
+
+if __name__ == "__main__":
+    print(run())
