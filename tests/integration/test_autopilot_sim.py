@@ -1,0 +1,124 @@
+"""The simulated autopilot's own behaviour, seen from a raw pymavlink companion socket: link jitter
+(delays within 0..N ms, order kept), messages that match the trajectory truth, GPS time on/off,
+scheduled reboots with the truth file."""
+
+from __future__ import annotations
+
+import json
+import math
+import socket
+import time
+
+import numpy as np
+import pytest
+
+from aerodisp.mavlink import mavlink2
+from aerodisp.mavlink.streams import MavParser, send_set_message_interval
+from aerodisp.sim.autopilot import EARTH_RADIUS_M, SimAutopilot, SimAutopilotParams
+from aerodisp.timebase import now_ns
+
+
+class RawCompanion:
+    def __init__(self):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.05)
+        self.port = self.sock.getsockname()[1]
+        self.peer = None
+        self.parser = MavParser()
+        self.mav = mavlink2.MAVLink(self, 1, 191)
+        self.rx: list[tuple[int, object]] = []
+
+    def write(self, buf) -> None:
+        self.sock.sendto(bytes(buf), self.peer)
+
+    def pump(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            try:
+                data, self.peer = self.sock.recvfrom(65535)
+            except TimeoutError:
+                continue
+            t = now_ns()
+            self.rx += [(t, m) for m in self.parser.feed(data)]
+            self.parser.reset()
+
+    def of(self, tp: str) -> list[tuple[int, object]]:
+        return [(t, m) for t, m in self.rx if m.get_type() == tp]
+
+
+@pytest.fixture()
+def comp():
+    c = RawCompanion()
+    yield c
+    c.sock.close()
+
+
+def start(comp: RawCompanion, **kw) -> SimAutopilot:
+    return SimAutopilot(SimAutopilotParams(companion=f"udpout:127.0.0.1:{comp.port}", gcs=None, **kw)).start()
+
+
+def test_jitter_delays_within_bound_and_order_kept(comp):
+    ap = start(comp, jitter_ms=5.0)
+    try:
+        comp.pump(1.1)  # first HEARTBEAT gives the peer
+        comp.mav.heartbeat_send(mavlink2.MAV_TYPE_ONBOARD_CONTROLLER, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        send_set_message_interval(comp.mav, 1, 1, mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, 100.0)
+        comp.pump(2.0)
+    finally:
+        ap.stop()
+    msgs = comp.of("ATTITUDE_QUATERNION")
+    assert len(msgs) > 150
+    # each message was sampled at the host instant of its time_boot_ms: delay = receive - that,
+    # i.e. up to 1 ms to the loop pass (the boot millisecond is floored) + jitter + scheduling
+    delay_ms = np.array([(t - ap.mono_of_boot_ns(m.time_boot_ms * 1_000_000)) / 1e6 for t, m in msgs])
+    assert delay_ms.min() > 0.0 and np.percentile(delay_ms, 99) < 1.0 + 5.0 + 2.0
+    assert np.percentile(delay_ms, 90) - np.percentile(delay_ms, 10) > 3.0  # really spread over 0..5 ms
+    seqs = [m.get_seq() for _, m in comp.rx]
+    steps = [(b - a) % 256 for a, b in zip(seqs, seqs[1:], strict=False)]
+    assert all(s == 1 for s in steps)  # nothing reordered (or lost) on the way
+    print(f"jitter 5 ms: delays p10 {np.percentile(delay_ms, 10):.2f} ms, p90 {np.percentile(delay_ms, 90):.2f} ms")
+
+
+def test_messages_match_trajectory_truth_and_gps_time_flag(comp):
+    ap = start(comp, gps_time=False)
+    try:
+        comp.pump(1.1)
+        for mid in (mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+                    mavlink2.MAVLINK_MSG_ID_ATTITUDE, mavlink2.MAVLINK_MSG_ID_SYSTEM_TIME):
+            send_set_message_interval(comp.mav, 1, 1, mid, 10.0)
+        comp.pump(1.0)
+    finally:
+        ap.stop()
+    for _, m in comp.of("LOCAL_POSITION_NED"):
+        tr = ap.truth_at(ap.mono_of_boot_ns(m.time_boot_ms * 1_000_000))
+        assert np.allclose([m.x, m.y, m.z], tr["pos_ned_m"], atol=1e-6)
+    for _, m in comp.of("GLOBAL_POSITION_INT"):
+        pos = ap.truth_at(ap.mono_of_boot_ns(m.time_boot_ms * 1_000_000))["pos_ned_m"]
+        lat = ap.p.home_lat_deg + math.degrees(pos[0] / EARTH_RADIUS_M)
+        assert m.lat == pytest.approx(lat * 1e7, abs=1)  # 1e-7 deg = 1.1 cm
+        assert m.relative_alt == pytest.approx(-pos[2] * 1000, abs=1)
+        assert m.alt == pytest.approx((ap.p.home_alt_m - pos[2]) * 1000, abs=1)
+    att = comp.of("ATTITUDE")
+    assert len(att) >= 8
+    for _, m in att:
+        st = ap.traj.state((ap.mono_of_boot_ns(m.time_boot_ms * 1_000_000) - ap.epoch_ns) / 1e9)
+        assert np.allclose([m.roll, m.pitch, m.yaw], st.euler_rad, atol=1e-6)
+    st_msgs = comp.of("SYSTEM_TIME")
+    assert st_msgs and all(m.time_unix_usec == 0 and m.time_boot_ms > 0 for _, m in st_msgs)  # no GPS fix
+
+
+def test_scheduled_reboot_written_to_truth(comp, tmp_path):
+    truth = tmp_path / "truth.jsonl"
+    ap = start(comp, reboot_at_s=(0.3,), boot_age_s=50.0, truth_out=str(truth))
+    try:
+        t0 = now_ns()
+        assert ap.boot_ns(t0) > 50_000_000_000
+        comp.pump(0.6)
+        recs = [json.loads(x) for x in truth.read_text().splitlines()]
+        assert [r["event"] for r in recs] == ["boot", "reboot"] and ap.reboots == 1
+        t = now_ns()
+        assert 0 < ap.boot_ns(t) < 400_000_000
+        assert ap.boot_ns(t) == int((t - recs[-1]["boot_mono_ns"]) * (1 + recs[-1]["drift_ppm"] * 1e-6))
+    finally:
+        ap.stop()
