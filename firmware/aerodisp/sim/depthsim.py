@@ -62,17 +62,15 @@ class DepthSim:
     def apply(self, z_true_mm: np.ndarray, g: np.random.Generator, invalid: np.ndarray | None = None) -> np.ndarray:
         """(H,W) float32 true depth -> measured depth, float32 mm, 0 where invalid."""
         z = z_true_mm
-        noise = self._view(g)
-        out = z * z
-        out *= self.k_sigma
-        out *= noise
-        out += z
-        bad = (z < self.p.min_depth_mm) | (z > self.p.max_depth_mm)
+        out = cv2.multiply(z, z, scale=self.k_sigma)
+        cv2.multiply(out, self._view(g), dst=out)
+        cv2.add(out, z, dst=out)
+        bad = cv2.inRange(z, self.p.min_depth_mm, self.p.max_depth_mm) == 0
         if np.isfinite(self.hole_threshold):
             bad |= self._view(g) > self.hole_threshold
         elif self.hole_threshold < 0:
             bad[:] = True
         if invalid is not None:
             bad |= invalid
-        out[bad] = 0.0
+        np.copyto(out, 0.0, where=bad)
         return out

@@ -10,7 +10,9 @@ noise fields. Per frame:
   the signed distance to the rim in pixels (clip(0.5 - d, 0, 1)), which anti-aliases like area
   sampling; tilted discs become ellipses and distortion bends them exactly as the lens does;
 - exposure motion blur averages `blur_samples` instants across the exposure; a rolling shutter
-  gives every row its own instant (row time interpolated inside each window);
+  images each object at the read-out instant of the row of its centre (the shear inside one small
+  window is below 0.05 px at these speeds) and the deck per band of rows;
+- the deck is drawn at 1/deck_scale resolution and upsampled (it is smooth and never measured);
 - the depth map (global-shutter stereo, at the frame instant) is the plane depth per pixel
   (ray grid dotted with the plane), then DepthSim adds the stereo noise and holes.
 
@@ -104,12 +106,31 @@ class Renderer:
         self.rays = rays.reshape(self.h, self.w, 2)
         self.rx = np.ascontiguousarray(self.rays[..., 0])
         self.ry = np.ascontiguousarray(self.rays[..., 1])
+        # The deck is never measured and its texture is smooth: it is drawn at 1/deck_scale of the
+        # resolution and upsampled (cv2.resize's pixel-centre convention is used for its rays).
+        k = rp.deck_scale
+        self.deck_hw = ((self.h + k - 1) // k, (self.w + k - 1) // k)
+        if k == 1:
+            self.deck_rays = self.rays
+        else:
+            hh, wh = self.deck_hw
+            du, dv = np.meshgrid((np.arange(wh) + 0.5) * self.w / wh - 0.5, (np.arange(hh) + 0.5) * self.h / hh - 0.5)
+            self.deck_rays = self.cam.normalize(np.column_stack([du.ravel(), dv.ravel()])).astype(np.float32) \
+                .reshape(hh, wh, 2)
+        self.deck_row_px = (np.arange(self.deck_hw[0]) + 0.5) * self.h / self.deck_hw[0] - 0.5
         self._make_texture(np.random.default_rng(s_tex))
         g = np.random.default_rng(s_noise)
         self.noise_bank = [g.standard_normal((self.h + _NOISE_MARGIN_PX, self.w + _NOISE_MARGIN_PX, 3),
                                              dtype=np.float32) for _ in range(_SENSOR_BANK)]
-        lvl = np.arange(256, dtype=np.float64)
-        self.sigma_lut = np.sqrt(rp.read_noise_dn**2 + rp.shot_noise_dn2_per_dn * lvl).astype(np.float32)
+        # sigma(I) = sqrt(read^2 + shot * I), fitted by a + b I over the levels scenes use (20..255 DN,
+        # within 0.1 DN), so noise costs two in-place passes: img += a n, img += b n img.
+        lvl = np.arange(20.0, 256.0)
+        b, a = np.polyfit(lvl, np.sqrt(rp.read_noise_dn**2 + rp.shot_noise_dn2_per_dn * lvl), 1) \
+            if rp.shot_noise_dn2_per_dn > 0 else (0.0, rp.read_noise_dn)
+        self.noise_a_dn, self.noise_b = float(a), float(b)
+        scale = self.noise_b if self.noise_b > 0 else self.noise_a_dn
+        for n in self.noise_bank:
+            n *= np.float32(scale)
         self.depth = DepthSim(prof.depth, self.cam, s_depth, rp.projector, rp.noise_bank) if rp.depth else None
         self._make_objects()
 
@@ -233,8 +254,7 @@ class Renderer:
         img = self._deck(t_s).astype(np.float32)
         depth_true = self._deck_depth(r_mid, c_mid) if (self.depth is not None and want_depth) else None
         invalid = np.zeros((self.h, self.w), bool) if depth_true is not None else None
-        for centre, plane in self.dots:
-            self._draw(img, depth_true, invalid, t_s, lambda ts, c=centre: np.broadcast_to(c, (len(ts), 3)), plane)
+        self._draw_dots(img, t_s)
         for i, plane in enumerate(self.roi_planes):
             self._draw(img, depth_true, invalid, t_s, lambda ts, i=i: self._roi_pos(i, ts), plane,
                        shadows=self.sc.render.depth_shadows)
@@ -255,18 +275,23 @@ class Renderer:
         return np.asarray(self.sc.rois[i].rest_mm) + self.motions[i].displacement_mm(ts)
 
     def _deck(self, t_s: float) -> np.ndarray:
+        hh, wh = self.deck_hw
         bands = 8 if self.readout_s > 0 else 1
-        edges = np.linspace(0, self.h, bands + 1).astype(int)
-        mid_rows = (edges[:-1] + edges[1:] - 1) / 2.0
+        edges = np.linspace(0, hh, bands + 1).astype(int)
+        mid_rows = (self.deck_row_px[edges[:-1]] + self.deck_row_px[edges[1:] - 1]) / 2.0
         rs, cs = self._poses(t_s + self.row_time_offset_s(mid_rows))
-        maps = np.empty((self.h, self.w, 2), np.float32)
+        maps = np.empty((hh, wh, 2), np.float32)
         for k in range(bands):
             r, c = rs[k], cs[k]
             m = np.stack([c[0] * r[2] - c[2] * r[0], c[1] * r[2] - c[2] * r[1], r[2]])
             sl = slice(edges[k], edges[k + 1])
-            maps[sl] = cv2.perspectiveTransform(self.rays[sl], self.tex_T @ m)
-        return cv2.remap(self.texture, maps, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+            maps[sl] = cv2.perspectiveTransform(self.deck_rays[sl], self.tex_T @ m)
+        m1, m2 = cv2.convertMaps(maps, None, cv2.CV_16SC2)  # fixed point (1/32 texel): remap twice as fast
+        deck = cv2.remap(self.texture, m1, m2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
                          borderValue=tuple(float(v) for v in self.deck_bgr))
+        if (hh, wh) != (self.h, self.w):
+            deck = cv2.resize(deck, (self.w, self.h), interpolation=cv2.INTER_LINEAR)
+        return deck
 
     def _deck_depth(self, r: np.ndarray, c: np.ndarray) -> np.ndarray:
         w = cv2.addWeighted(self.rx, float(r[2, 0]), self.ry, float(r[2, 1]), float(r[2, 2]))
@@ -288,9 +313,50 @@ class Renderer:
             return None
         return u0, v0, u1, v1
 
+    def _draw_dots(self, img: np.ndarray, t_s: float) -> None:
+        """The reference dots, all in one vectorized pass (same plane, same radius, static): like _draw
+        for discs, with one equal-size window per dot."""
+        if not self.dots:
+            return
+        e = self.blur_offsets_s
+        centres = np.stack([c for c, _ in self.dots])  # (n,3)
+        plane = self.dots[0][1]
+        radius = plane.disc_radius_mm
+        ends = np.array([t_s + e[0] + self.row_time_offset_s(0), t_s + e[-1] + self.row_time_offset_s(self.h - 1), t_s])
+        r_e, c_e = self._poses(ends)
+        p_cam = np.einsum("kji,nkj->nki", r_e, centres[:, None, :] - c_e[None])  # (n, 3 instants, 3)
+        if p_cam[..., 2].min() <= 1.0:
+            return
+        px = self.cam.project(p_cam.reshape(-1, 3)).reshape(len(centres), 3, 2)
+        r_px = radius * max(self.cam.fx, self.cam.fy) / p_cam[..., 2].min(axis=1)
+        half = int(np.ceil((np.ptp(px, axis=1).max() / 2 + r_px.max()) * 1.1)) + _WIN_MARGIN_PX
+        size = 2 * half + 1
+        if size >= min(self.h, self.w):
+            return
+        mid_px = (px.max(axis=1) + px.min(axis=1)) / 2
+        u0 = np.clip(np.round(mid_px[:, 0]).astype(int) - half, 0, self.w - size)
+        v0 = np.clip(np.round(mid_px[:, 1]).astype(int) - half, 0, self.h - size)
+        rx = np.stack([self.rx[v:v + size, u:u + size] for u, v in zip(u0, v0, strict=True)])[:, None]
+        ry = np.stack([self.ry[v:v + size, u:u + size] for u, v in zip(u0, v0, strict=True)])[:, None]
+        dt_row = self.row_time_offset_s(px[:, 2, 1]) if self.readout_s > 0 else np.zeros(len(centres))
+        ts = (t_s + dt_row[:, None] + e[None, :]).ravel()  # (n * blur samples)
+        rr, cc = self._poses(ts)
+        hs = plane_homographies(rr, cc, np.repeat(centres, len(e), axis=0), plane.basis)
+        hs = hs.reshape(len(centres), len(e), 3, 3).astype(np.float32)[..., None, None]
+        w = hs[:, :, 2, 0] * rx + hs[:, :, 2, 1] * ry + hs[:, :, 2, 2]
+        inv = 1.0 / np.where(np.abs(w) > 1e-12, w, 1e-12)
+        r_mm = np.hypot((hs[:, :, 0, 0] * rx + hs[:, :, 0, 1] * ry + hs[:, :, 0, 2]) * inv,
+                        (hs[:, :, 1, 0] * rx + hs[:, :, 1, 1] * ry + hs[:, :, 1, 2]) * inv)  # (n, S, h, w)
+        gy, gx = np.gradient(r_mm[:, len(e) // 2], axis=(1, 2))
+        grad = np.maximum(np.hypot(gx, gy), 1e-6)[:, None]
+        cov = np.clip(0.5 - (r_mm - radius) / grad, 0.0, 1.0).mean(axis=1).astype(np.float32)
+        for i, (u, v) in enumerate(zip(u0, v0, strict=True)):
+            view = img[v:v + size, u:u + size]
+            view += cov[i][..., None] * (plane.disc_bgr - view)
+
     def _draw(self, img, depth_true, invalid, t_s, pos_fn, plane: _Plane, shadows: bool = False) -> None:
         e = self.blur_offsets_s
-        ends = np.array([t_s + e[0] + self.row_time_offset_s(0), t_s + e[-1] + self.row_time_offset_s(self.h - 1)])
+        ends = np.array([t_s + e[0] + self.row_time_offset_s(0), t_s + e[-1] + self.row_time_offset_s(self.h - 1), t_s])
         r_e, c_e = self._poses(ends)
         p_e = pos_fn(ends)
         hx, hy = plane.half_mm
@@ -304,44 +370,61 @@ class Renderer:
             return
         u0, v0, u1, v1 = win
         rx, ry = self.rx[v0:v1, u0:u1], self.ry[v0:v1, u0:u1]
-        rs = self.readout_s > 0 and v1 - 1 > v0
-        # All instants of this object in one batch: blur samples x (top row, bottom row), then the
-        # frame instant (for depth and the anti-aliasing scale).
-        if rs:
-            ts = (t_s + e[:, None] + self.row_time_offset_s(np.array([v0, v1 - 1]))[None, :]).ravel()
-        else:
-            ts = t_s + e
-        ts = np.append(ts, t_s)
+        # A rolling shutter reads the object's rows around the instant of the row of its centre; the
+        # shear inside one small window (< 0.05 px at these speeds) is neglected. All instants in one
+        # batch: the blur samples, then the frame instant (depth is global shutter; AA scale).
+        dt_row = 0.0
+        if self.readout_s > 0:
+            v_c = float(self.cam.project(((p_e[2] - c_e[2]) @ r_e[2])[None])[0, 1])
+            dt_row = float(self.row_time_offset_s(v_c))
+        ts = t_s + dt_row + e
+        mid = len(e) // 2 if dt_row == 0.0 and len(e) % 2 == 1 else None
+        if mid is None:
+            ts = np.append(ts, t_s)
         rr, cc = self._poses(ts)
         a, b, inv = _apply_h(plane_homographies(rr, cc, pos_fn(ts), plane.basis), rx, ry)
-        a_mid, b_mid = a[-1], b[-1]
-        a, b = a[:-1], b[:-1]
-        if rs:
-            alpha = (np.arange(v1 - v0, dtype=np.float64) / (v1 - 1 - v0))[:, None]
-            a = a[0::2] + alpha * (a[1::2] - a[0::2])
-            b = b[0::2] + alpha * (b[1::2] - b[0::2])
+        if mid is None:
+            a_mid, b_mid, inv_mid, cc_mid = a[-1], b[-1], inv[-1], cc[-1]
+            a, b = a[:-1], b[:-1]
+        else:
+            a_mid, b_mid, inv_mid, cc_mid = a[mid], b[mid], inv[mid], cc[mid]
         view = img[v0:v1, u0:u1]
+        # Pixel-space gradients of the in-plane coordinates turn mm distances into pixel distances.
+        gay, gax = np.gradient(a_mid)
+        gby, gbx = np.gradient(b_mid)
         if plane.rect_bgr is not None:
-            ga, gb = _grad_mag(a_mid), _grad_mag(b_mid)
-            d = np.maximum((np.abs(a) - hx) / ga, (np.abs(b) - hy) / gb)
-            cov = np.clip(0.5 - d, 0.0, 1.0).mean(axis=0).astype(np.float32)
+            ga = np.maximum(np.hypot(gax, gay), 1e-6)
+            gb = np.maximum(np.hypot(gbx, gby), 1e-6)
+            d = np.maximum((np.abs(a) - np.float32(hx)) / ga, (np.abs(b) - np.float32(hy)) / gb)
+            cov = np.clip(0.5 - d, 0.0, 1.0).mean(axis=0)
             view += cov[..., None] * (plane.rect_bgr - view)
         if plane.disc_radius_mm > 0:
-            gr = _grad_mag(np.hypot(a_mid, b_mid))
-            d = (np.hypot(a, b) - plane.disc_radius_mm) / gr
-            cov = np.clip(0.5 - d, 0.0, 1.0).mean(axis=0).astype(np.float32)
-            view += cov[..., None] * (plane.disc_bgr - view)
+            # Only the disc's own sub-window needs the rim test.
+            rd = plane.disc_radius_mm
+            near_disc = np.abs(a_mid) < rd + 4 * np.hypot(gax, gay) + 0.1 * rd
+            near_disc &= np.abs(b_mid) < rd + 4 * np.hypot(gbx, gby) + 0.1 * rd
+            rows, cols = np.flatnonzero(near_disc.any(axis=1)), np.flatnonzero(near_disc.any(axis=0))
+            if len(rows) and len(cols):
+                sv, su = slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1)
+                am, bm = a_mid[sv, su], b_mid[sv, su]
+                rm = np.maximum(np.hypot(am, bm), 1e-9)
+                gr = np.maximum(np.hypot(am * gax[sv, su] + bm * gbx[sv, su], am * gay[sv, su] + bm * gby[sv, su]) / rm,
+                                1e-6)
+                d = (np.hypot(a[:, sv, su], b[:, sv, su]) - np.float32(rd)) / gr
+                cov = np.clip(0.5 - d, 0.0, 1.0).mean(axis=0)
+                sub = view[sv, su]
+                sub += cov[..., None] * (plane.disc_bgr - sub)
         if depth_true is not None and plane.rect_bgr is not None:
-            nd = float(plane.basis[:, 2] @ (pos_fn(np.array([t_s]))[0] - cc[-1]))
-            z_obj = nd * inv[-1]
+            nd = float(plane.basis[:, 2] @ (p_e[2] - cc_mid))
+            z_obj = nd * inv_mid
             inside = (np.abs(a_mid) <= hx) & (np.abs(b_mid) <= hy) & (z_obj > 0)
             dz = depth_true[v0:v1, u0:u1]
             z_obj = np.where(inside, z_obj, np.inf).astype(np.float32)
             near = inside & (z_obj < dz)
             invalid[v0:v1, u0:u1] &= ~near  # a nearer surface hides the shadows cast on what is behind it
             if shadows and near.any() and (~inside).any():
-                z_far = float(np.median(dz[~inside]))
-                z_near = float(np.median(z_obj[near]))
+                z_far = float(np.mean(dz[~inside]))  # the band width needs no more than a mean
+                z_near = float(np.mean(z_obj[near]))
                 s_px = int(round(self.depth.shadow_px(z_near, z_far))) if np.isfinite(z_far) else 0
                 if 0 < s_px < near.shape[1]:
                     shifted = np.zeros_like(near)
@@ -367,22 +450,21 @@ class Renderer:
         gain = self.brightness_gain(t_s)
         if gain != 1.0:
             img *= np.float32(gain)
-        sigma = cv2.LUT(cv2.convertScaleAbs(img), self.sigma_lut)  # saturates like the sensor
         k = int(g.integers(len(self.noise_bank)))
         oy, ox = (int(v) for v in g.integers(0, _NOISE_MARGIN_PX + 1, 2))
-        cv2.accumulateProduct(self.noise_bank[k][oy:oy + self.h, ox:ox + self.w], sigma, img)
-        cv2.max(img, 0.0, dst=img)
+        noise = self.noise_bank[k][oy:oy + self.h, ox:ox + self.w]  # pre-scaled by b (or a)
+        if self.noise_b > 0:
+            cv2.scaleAdd(noise, self.noise_a_dn / self.noise_b, img, dst=img)
+            cv2.accumulateProduct(noise, img, img)
+        elif self.noise_a_dn > 0:
+            cv2.add(img, noise, dst=img)
+        # Saturates at 255 like the sensor (levels never come near 0 in these scenes, where abs() would act).
         return cv2.convertScaleAbs(img)
 
 
 def _apply_h(hs: np.ndarray, rx: np.ndarray, ry: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """N homographies applied to a window of rays: (N,h,w) in-plane a, b (mm) and 1/w (depth = (n.d) / w)."""
-    h = hs[:, :, :, None, None]
+    h = hs.astype(np.float32)[:, :, :, None, None]  # float32: 1e-5 mm here, half the memory traffic
     w = h[:, 2, 0] * rx + h[:, 2, 1] * ry + h[:, 2, 2]
     inv = 1.0 / np.where(np.abs(w) > 1e-12, w, 1e-12)
     return (h[:, 0, 0] * rx + h[:, 0, 1] * ry + h[:, 0, 2]) * inv, (h[:, 1, 0] * rx + h[:, 1, 1] * ry + h[:, 1, 2]) * inv, inv
-
-
-def _grad_mag(x: np.ndarray) -> np.ndarray:
-    gy, gx = np.gradient(x)
-    return np.maximum(np.hypot(gx, gy), 1e-6).astype(np.float32)

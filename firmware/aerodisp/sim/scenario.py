@@ -117,7 +117,8 @@ class RenderParams:
     patch_reflectance: float = field(default=0.85, metadata=rng(0.0, 1.0))
     red_bgr: tuple[float, float, float] = (0.10, 0.12, 0.72)  # reflectance of the red discs
     texture_mm_per_px: float = field(default=0.0, metadata=rng(0.0, 100.0))  # 0: from the GSD
-    noise_bank: int = field(default=6, metadata=rng(1, 64))
+    noise_bank: int = field(default=6, metadata=rng(1, 64))  # depth noise fields
+    deck_scale: int = field(default=2, metadata=rng(1, 4))  # the background deck at 1/deck_scale resolution
 
     def __post_init__(self):
         if self.ramp_end_s < self.ramp_start_s:
