@@ -39,10 +39,34 @@ class ColourPass:
         hi2 = np.array([180, 255, 255], np.uint8)
         return (lo1, hi1), (lo2, hi2)
 
-    def mask(self, bgr: np.ndarray) -> np.ndarray:
+    def mask_hsv(self, bgr: np.ndarray) -> np.ndarray:
+        """The colour pass through OpenCV's HSV conversion (reference; slow on this hot path)."""
         hsv = cv2.cvtColor(bgr, cv2.COLOR_BGR2HSV)
         (lo1, hi1), (lo2, hi2) = self.bounds
         return cv2.bitwise_or(cv2.inRange(hsv, lo1, hi1), cv2.inRange(hsv, lo2, hi2))
+
+    def mask(self, bgr: np.ndarray) -> np.ndarray:
+        return self.mask_channels(*cv2.split(bgr))[0]
+
+    def mask_channels(self, b: np.ndarray, g: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The same HSV test evaluated from its definition on integer channels, and the redness.
+
+        Hue within +-h of red means R is the maximum (V = R) and 60 |G - B| / (R - min) <= h;
+        S >= s_min means 255 (R - min) >= s_min R; V >= v_min means R >= v_min. Red wraps at hue 0,
+        which |G - B| covers on both sides. No conversion to HSV, no division: about ten times
+        faster than cvtColor on these windows. Returns (mask 0/255, redness R - max(G, B) >= 0).
+        """
+        mx_gb = cv2.max(g, b)
+        chroma = cv2.subtract(r, cv2.min(g, b))
+        red = cv2.subtract(r, mx_gb)
+        ok = cv2.compare(r, mx_gb, cv2.CMP_GE)
+        ok = cv2.bitwise_and(ok, cv2.compare(r, float(self.val_min), cv2.CMP_GE))
+        ok = cv2.bitwise_and(ok, cv2.compare(chroma, cv2.multiply(r, 1.0, scale=self.sat_min / 255.0),
+                                             cv2.CMP_GE))
+        hue_scale = 60.0 / max(self.hue_red_max_deg, 1e-3)
+        ok = cv2.bitwise_and(ok, cv2.compare(cv2.multiply(cv2.absdiff(g, b), 1.0, scale=hue_scale), chroma,
+                                             cv2.CMP_LE))
+        return ok, red
 
 
 @dataclass(slots=True)
@@ -84,58 +108,116 @@ def _disc_kernel(r: int) -> np.ndarray:
     return k
 
 
+_POWERS: dict[int, np.ndarray] = {}
+
+
+def _powers(s: int) -> np.ndarray:
+    """(s, 3) float32 columns 1, c, c^2 for c = i - (s - 1) / 2: centred, so that float32 sums of
+    the second moments do not cancel."""
+    pw = _POWERS.get(s)
+    if pw is None:
+        i = np.arange(s, dtype=np.float32) - np.float32((s - 1) / 2)
+        pw = _POWERS[s] = np.stack([np.ones(s, np.float32), i, i * i], 1)
+    return pw
+
+
 def measure_disc(bgr: np.ndarray, u_px: float, v_px: float, half_px: int, cp: ColourPass,
                  min_area_px: float = 4.0, grow_px: int = 2) -> DiscFix | None:
     """Sub-pixel centre of the red disc nearest to (u_px, v_px) inside a (2*half_px+1)^2 window.
 
     Returns None when no colour-passed component of at least `min_area_px` pixels is there.
     """
+    return measure_discs(bgr, [(u_px, v_px)], half_px, cp, min_area_px, grow_px)[0]
+
+
+def measure_discs(bgr: np.ndarray, centres: list[tuple[float, float]], half_px: int, cp: ColourPass,
+                  min_area_px: float = 4.0, grow_px: int = 2) -> list[DiscFix | None]:
+    """`measure_disc` for several windows of one size at once.
+
+    The windows are stacked into one small mosaic so that the colour pass, the labelling and the
+    moments each run once per frame, not once per target: the per-call overhead of OpenCV and
+    numpy, not the pixel count, is what costs in windows this small. A 1-pixel cleared ring keeps
+    the windows' components apart; a disc reaching it counts as touching the window edge.
+    """
     h, w = bgr.shape[:2]
-    x0 = max(int(u_px) - half_px, 0)
-    y0 = max(int(v_px) - half_px, 0)
-    x1 = min(int(u_px) + half_px + 1, w)
-    y1 = min(int(v_px) + half_px + 1, h)
-    if x1 - x0 < 3 or y1 - y0 < 3:
-        return None
-    win = bgr[y0:y1, x0:x1]
-    mask = cp.mask(win)
-    n, labels, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8)
-    if n < 2:
-        return None
-    areas = stats[1:, cv2.CC_STAT_AREA]
-    ok = areas >= min_area_px
-    if not ok.any():
-        return None
-    # The component nearest the prediction, not the biggest: a neighbour may share the window.
-    d2 = (cents[1:, 0] + x0 - u_px) ** 2 + (cents[1:, 1] + y0 - v_px) ** 2
-    d2 = np.where(ok, d2, np.inf)
-    k = int(np.argmin(d2)) + 1
-    comp = (labels == k).astype(np.uint8)
+    n = len(centres)
+    s = min(2 * half_px + 1, h, w)
+    if n == 0 or s < 5:
+        return [None] * n
+    x0 = [min(max(int(u) - half_px, 0), w - s) for u, _ in centres]
+    y0 = [min(max(int(v) - half_px, 0), h - s) for _, v in centres]
+    mos = np.empty((n * s, s, 3), np.uint8)
+    for i in range(n):
+        mos[i * s:(i + 1) * s] = bgr[y0[i]:y0[i] + s, x0[i]:x0[i] + s]
+    ch_b, ch_g, ch_r = cv2.split(mos)
+    mask, red = cp.mask_channels(ch_b, ch_g, ch_r)
+    m3 = mask.reshape(n, s, s)
+    m3[:, 0, :] = 0
+    m3[:, -1, :] = 0
+    m3[:, :, 0] = 0
+    m3[:, :, -1] = 0
+    # Outer contours, not a labelling: cheaper, and a disc's holes (glare) do not matter here.
+    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    best: list[tuple[float, int, tuple[int, int, int, int]] | None] = [None] * n
+    for j, c in enumerate(contours):
+        x, y, cw, ch = cv2.boundingRect(c)
+        if cw * ch < min_area_px:
+            continue
+        i = int((y + ch // 2) // s)
+        d2 = (x + 0.5 * (cw - 1) + x0[i] - centres[i][0]) ** 2 + (y - i * s + 0.5 * (ch - 1) + y0[i] - centres[i][1]) ** 2
+        # The component nearest each prediction, not the biggest: a neighbour may share the window.
+        if best[i] is None or d2 < best[i][0]:
+            best[i] = (d2, j, (x, y - i * s, cw, ch))
+    chosen = [b_[1] for b_ in best if b_ is not None]
+    if not chosen:
+        return [None] * n
+    comp = np.zeros_like(mask)
+    cv2.drawContours(comp, [contours[j] for j in chosen], -1, 1, thickness=cv2.FILLED)
+    comp = cv2.min(comp, mask)  # 0/1, colour-passed pixels of the chosen discs only
     grown = cv2.dilate(comp, _disc_kernel(grow_px))
-    red = redness(win)
-    n_out = red.size - int(cv2.countNonZero(grown))
+    g3 = grown.reshape(n, s, s)
+    g3[:, :grow_px, :] = 0
+    g3[:, -grow_px:, :] = 0
+    g3[:, :, :grow_px] = 0
+    g3[:, :, -grow_px:] = 0
+    # The moments of the background-subtracted weight are linear, m(red - bg) = m(red) - bg m(1),
+    # so one stack of small integer images gives them all: two matrix products with [1, x, x^2]
+    # and [1, y, y^2] make every window's sum of x^q y^p for q, p <= 2 at once.
+    rg = cv2.multiply(red, grown)
+    rc = cv2.multiply(red, comp)
+    stack = np.stack([rg, grown, red, rc, comp]).astype(np.float32)  # (5, n * s, s)
+    pw = _powers(s)
+    rows = (stack.reshape(-1, s) @ pw).reshape(5, n, s, 3)  # one GEMM: per row, sums of x^q
+    mom = (np.swapaxes(rows, 2, 3).reshape(-1, s) @ pw).reshape(5, n, 3, 3).astype(np.float64)  # [c, i, q, p]
+    m_rg, m_g = mom[0], mom[1]
+    n_out = s * s - m_g[:, 0, 0]
     # Background redness: the mean outside the grown disc (means, not medians: this is the hot path).
-    bg = (float(red.sum()) - float((red * grown).sum())) / n_out if n_out >= 8 else 0.0
-    wgt = (red - bg) * grown
-    m = cv2.moments(wgt, binaryImage=False)
-    m00 = m["m00"]
-    if m00 <= 0:
-        return None
-    cu = m["m10"] / m00
-    cv_ = m["m01"] / m00
-    contrast = float(cv2.mean(red, mask=comp)[0]) - bg
-    if contrast <= 1.0:
-        return None
-    area = m00 / contrast
-    mu20, mu02, mu11 = m["mu20"] / m00, m["mu02"] / m00, m["mu11"] / m00
-    tr, det = mu20 + mu02, mu20 * mu02 - mu11 * mu11
-    disc = math.sqrt(max(tr * tr / 4 - det, 0.0))
-    l1, l2 = tr / 2 + disc, max(tr / 2 - disc, 0.0)
-    shape = math.sqrt(l2 / l1) if l1 > 0 else 0.0
-    sx, sy, sw, sh = stats[k, 0], stats[k, 1], stats[k, 2], stats[k, 3]
-    touches = (sx + x0 <= 0 or sy + y0 <= 0 or sx + x0 + sw >= w or sy + y0 + sh >= h
-               or sx == 0 or sy == 0 or sx + sw >= x1 - x0 or sy + sh >= y1 - y0)
-    return DiscFix(cu + x0, cv_ + y0, area, math.sqrt(max(area, 0.0) / math.pi), shape, contrast, bool(touches))
+    bg = np.where(n_out >= 8, (mom[2][:, 0, 0] - m_rg[:, 0, 0]) / np.maximum(n_out, 1), 0.0)
+    m = m_rg - bg[:, None, None] * m_g
+    m00 = m[:, 0, 0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        mx = m[:, 1, 0] / m00
+        my = m[:, 0, 1] / m00
+        vxx = m[:, 2, 0] / m00 - mx * mx
+        vyy = m[:, 0, 2] / m00 - my * my
+        vxy = m[:, 1, 1] / m00 - mx * my
+        contrast = np.where(mom[4][:, 0, 0] > 0, mom[3][:, 0, 0] / np.maximum(mom[4][:, 0, 0], 1), 0.0) - bg
+    half_c = (s - 1) / 2
+    out: list[DiscFix | None] = [None] * n
+    for i in range(n):
+        if best[i] is None or not m00[i] > 0 or not contrast[i] > 1.0:
+            continue
+        area = float(m00[i] / contrast[i])
+        tr, det = vxx[i] + vyy[i], vxx[i] * vyy[i] - vxy[i] * vxy[i]
+        disc = math.sqrt(max(tr * tr / 4 - det, 0.0))
+        l1, l2 = tr / 2 + disc, max(tr / 2 - disc, 0.0)
+        shape = math.sqrt(l2 / l1) if l1 > 0 else 0.0
+        sx, sy, sw, sh = best[i][2]
+        edge = grow_px + 1
+        touches = bool(sx < edge or sy < edge or sx + sw > s - edge or sy + sh > s - edge)
+        out[i] = DiscFix(float(mx[i] + x0[i] + half_c), float(my[i] + y0[i] + half_c), area, math.sqrt(max(area, 0.0) / math.pi),
+                         shape, float(contrast[i]), touches)
+    return out
 
 
 def find_blobs(bgr: np.ndarray, cp: ColourPass, min_area_px: float = 6.0) -> list[Blob]:

@@ -22,7 +22,7 @@ from aerodisp.config import ConfigError, MeasureConfig
 from aerodisp.measure.baseline import DltBaseline
 from aerodisp.measure.camera import CameraModel
 from aerodisp.measure.depth import fit_plane_inverse_depth, patch_depth
-from aerodisp.measure.detect import ColourPass, DiscFix, find_blobs, measure_disc
+from aerodisp.measure.detect import ColourPass, DiscFix, find_blobs, measure_disc, measure_discs
 from aerodisp.measure.geometry import (
     MirroredLayoutError,
     Pose,
@@ -33,7 +33,7 @@ from aerodisp.measure.geometry import (
     reprojection_rms,
 )
 from aerodisp.measure.targets import TargetsSpec
-from aerodisp.measure.track import Track
+from aerodisp.measure.track import AlphaBeta, Track
 from aerodisp.messages import LOCK_LOST, SEV_INFO, SEV_WARNING, Event, Measurement, TargetSample
 
 ACQUIRE_GATE_DIAM = 3.0  # near_px: the nearest disc within this many diameters is the target
@@ -74,6 +74,8 @@ class Pipeline:
         self.angle_rad: float | None = 0.0
         self.board_was_ok = False
         self.dlt = DltBaseline(self.board_xy, cfg.dlt_eta)
+        self.board_filter = AlphaBeta(cfg.board_filter_alpha, cfg.board_filter_beta)
+        self.distance_filter = AlphaBeta(cfg.distance_filter_alpha, cfg.distance_filter_beta)
         self.grid = board_depth_grid(self.board_xy, cfg.board_depth_samples, cfg.board_depth_extent)
         self.origin: list[list[float | None]] = [[None, None, None] for _ in self.rois]
         self.origin_dlt: list[float | None] = [None, None, None]  # reference's apparent x, y and board depth
@@ -162,28 +164,30 @@ class Pipeline:
 
     # ---- per frame -------------------------------------------------------------------------
 
-    def _window_fix(self, tr: Track, img: np.ndarray, pred: tuple[float, float], half: int,
-                    taken: list[tuple[float, float, float]]) -> tuple[DiscFix | None, float]:
-        f = measure_disc(img, pred[0], pred[1], half, self.cp)
+    def _check(self, tr: Track, f: DiscFix | None, taken: list[tuple[float, float, float]]) -> float:
+        """Quality of fix `f` for track `tr`; 0 when absent or when it is another target's disc."""
         if f is None:
-            return None, 0.0
+            return 0.0
         for u, v, r in taken:  # exclusive: a fix that is another target's disc is not ours
             if math.hypot(f.u_px - u, f.v_px - v) < EXCLUSIVE_FRAC * 2 * r:
-                return None, 0.0
-        return f, tr.score(f, self.cfg.area_tol)
+                return 0.0
+        return tr.score(f, self.cfg.area_tol)
 
     def _half(self, tr: Track, diam_px: float) -> int:
         return int(math.ceil(0.5 * self.cfg.window_scale * diam_px + max(abs(tr.du_px), abs(tr.dv_px)))) + 1
 
     def _track_dots(self, img: np.ndarray, t_ns: int) -> bool:
+        preds = [tr.predict() for tr in self.dots]
+        if any(p is None for p in preds):
+            for tr in self.dots:
+                tr.miss(t_ns, self.cfg.coast_s)
+            return False
+        half = max(self._half(tr, 2 * (tr.radius_px or 5.0)) for tr in self.dots)
+        fixes = measure_discs(img, preds, half, self.cp)
         ok = True
         taken: list[tuple[float, float, float]] = []
-        for tr in self.dots:
-            pred = tr.predict()
-            if pred is None:
-                ok = False
-                continue
-            f, q = self._window_fix(tr, img, pred, self._half(tr, 2 * (tr.radius_px or 5.0)), taken)
+        for tr, f in zip(self.dots, fixes, strict=True):
+            q = self._check(tr, f, taken)
             if f is not None and q >= self.cfg.min_quality:
                 tr.accept(f, q, t_ns)
                 taken.append((f.u_px, f.v_px, f.radius_px))
@@ -223,6 +227,12 @@ class Pipeline:
                     # Two independent tilt estimates (dot perspective, depth slope): their mean.
                     n_mix = plane.n * (1 - cfg.pnp_tilt_weight) - pose.R[:, 2] * cfg.pnp_tilt_weight
                     plane.n = n_mix / np.linalg.norm(n_mix)
+                    if cfg.board_filter_alpha < 1.0:
+                        # Tilt (the noisy part) smoothed harder than the distance, whose filter must
+                        # follow the drift's acceleration: its beta is larger.
+                        sm = self.board_filter.update(plane.n[:2], t_ns * 1e-9)
+                        plane.n = np.array([sm[0], sm[1], math.sqrt(max(1.0 - sm[0] ** 2 - sm[1] ** 2, 0.5))])
+                        plane.d_mm = float(self.distance_filter.update(np.array([plane.d_mm]), t_ns * 1e-9)[0])
                     pose = pose_on_plane(plane, dots_n, self.board_xy, pose)
             reproj_px = reprojection_rms(pose, self.board_xy, dots_n) * self.cam.fx
             self.pose = pose
@@ -253,33 +263,41 @@ class Pipeline:
         cfg = self.cfg
         taken = [(tr.u_px, tr.v_px, tr.radius_px or 5.0) for tr in self.dots if tr.lock == "locked"]
         samples = []
-        first = self.frames == 1
         scale = None
         if pose is not None:
             scale = self._px_per_mm(float(pose.t[2]))
-        for _i, (tr, roi) in enumerate(zip(self.rois, self.spec.rois, strict=True)):
+        plan: list[tuple[tuple[float, float], int, float, bool] | None] = []
+        for tr, roi in zip(self.rois, self.spec.rois, strict=True):
             diam_px = 2 * tr.radius_px if tr.radius_px else (roi.diameter_mm * scale if scale else 20.0)
             pred = tr.predict()
             if pred is not None:
-                half = self._half(tr, diam_px)
-                gate = diam_px  # a locked target moves far less than a diameter per frame
-            else:
-                if tr.board_pt_mm is not None and pose is not None:
-                    p = self._project(pose, tr.board_pt_mm)[0]
-                    pred = (float(p[0]), float(p[1]))
-                elif not tr.ever_locked and (first or pose is None):
-                    pred = roi.near_px
-                elif not tr.ever_locked and pose is not None:
-                    pred = roi.near_px  # never seen: keep looking where the targets file says
-                if pred is None:
-                    tr.miss(t_ns, cfg.coast_s)
-                    samples.append(TargetSample(tr.name, tr.lock))
-                    continue
-                gate = (ACQUIRE_GATE_DIAM if not tr.ever_locked else cfg.reacquire_gate_diam) * diam_px
-                half = int(math.ceil(gate)) + 1
-            f, q = self._window_fix(tr, img, pred, half, taken)
-            if f is not None and math.hypot(f.u_px - pred[0], f.v_px - pred[1]) > gate:
+                # A locked target moves far less than a diameter per frame: its small window, batched.
+                plan.append((pred, self._half(tr, diam_px), diam_px, True))
+                continue
+            if tr.board_pt_mm is not None and pose is not None:
+                p = self._project(pose, tr.board_pt_mm)[0]
+                pred = (float(p[0]), float(p[1]))  # where the board pose says the lost target must be
+            elif not tr.ever_locked:
+                pred = roi.near_px  # never seen: look where the targets file says
+            if pred is None:
+                plan.append(None)
+                continue
+            gate = (ACQUIRE_GATE_DIAM if not tr.ever_locked else cfg.reacquire_gate_diam) * diam_px
+            plan.append((pred, int(math.ceil(gate)) + 1, gate, False))
+        batch = [i for i, pl in enumerate(plan) if pl is not None and pl[3]]
+        fixes: list[DiscFix | None] = [None] * len(plan)
+        if batch:
+            half = max(plan[i][1] for i in batch)  # type: ignore[index]
+            for i, f in zip(batch, measure_discs(img, [plan[i][0] for i in batch], half, self.cp),  # type: ignore[index]
+                            strict=True):
+                fixes[i] = f
+        for i, pl in enumerate(plan):
+            if pl is not None and not pl[3]:
+                fixes[i] = measure_disc(img, pl[0][0], pl[0][1], pl[1], self.cp)
+        for tr, pl, f in zip(self.rois, plan, fixes, strict=True):
+            if pl is not None and f is not None and math.hypot(f.u_px - pl[0][0], f.v_px - pl[0][1]) > pl[2]:
                 f = None
+            q = self._check(tr, f, taken)
             if f is not None and q >= cfg.min_quality:
                 tr.accept(f, q, t_ns)
                 taken.append((f.u_px, f.v_px, f.radius_px))

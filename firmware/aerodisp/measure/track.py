@@ -82,3 +82,31 @@ class Track:
             self.events.append((4, f"target {self.name} lost"))
         else:
             self.lock = LOCK_COASTING
+
+
+class AlphaBeta:
+    """Alpha-beta (constant-velocity) filter on a small vector: smooths white measurement noise
+    while following a linear trend without lag, so the board plane it smooths keeps up with the
+    camera's drift and wobble (0.1-1 Hz) at frame rates of 30-60 Hz."""
+
+    def __init__(self, alpha: float, beta: float, max_gap_s: float = 0.2):
+        self.alpha, self.beta, self.max_gap_s = alpha, beta, max_gap_s
+        self.x: np.ndarray | None = None
+        self.v: np.ndarray | None = None
+        self.t_s: float | None = None
+
+    def update(self, z: np.ndarray, t_s: float) -> np.ndarray:
+        z = np.asarray(z, dtype=np.float64)
+        if self.x is None or self.t_s is None or not 0 < t_s - self.t_s <= self.max_gap_s:
+            self.x, self.v, self.t_s = z.copy(), np.zeros_like(z), t_s
+            return self.x
+        dt = t_s - self.t_s
+        pred = self.x + self.v * dt
+        r = z - pred
+        self.x = pred + self.alpha * r
+        self.v = self.v + (self.beta / dt) * r
+        self.t_s = t_s
+        return self.x
+
+    def reset(self) -> None:
+        self.x = self.v = self.t_s = None
