@@ -169,6 +169,10 @@ class MeasureConfig:
     board_depth_samples: int = field(default=24, metadata=rng(4, 200))  # per side of the board's grid
     board_depth_extent: float = field(default=2.5, metadata=rng(0.1, 10.0))  # depth grid / dot quad size
     pnp_tilt_weight: float = field(default=0.5, metadata=rng(0.0, 1.0))  # board tilt: PnP vs depth plane
+    board_filter_alpha: float = field(default=0.3, metadata=rng(0.01, 1.0))  # board plane alpha-beta; 1 = off
+    board_filter_beta: float = field(default=0.05, metadata=rng(0.0, 1.0))
+    distance_filter_alpha: float = field(default=0.5, metadata=rng(0.01, 1.0))  # board distance; 1 = off
+    distance_filter_beta: float = field(default=0.3, metadata=rng(0.0, 1.0))
     rolling_shutter_s: float = field(default=0.0, metadata=rng(0.0, 0.1))  # readout time to correct for
 
 
