@@ -11,6 +11,7 @@ from mavsim_helpers import link_and_sim, wait_until
 
 from aerodisp.mavlink import mavlink2
 from aerodisp.mavlink.streams import MavParser
+from aerodisp.timebase import now_ns
 
 GCS_SYS, GCS_COMP = 255, 190
 
@@ -120,6 +121,16 @@ def test_routing_acks_and_per_link_intervals(gcs):
         gcs.mav.timesync_send(0, 777)
         gcs.pump(0.3)
         assert [m.ts1 for m in gcs.of("TIMESYNC") if m.tc1 != 0 and m.ts1 == 777] == [777]
+        # the payload's requests reach the ground too (TIMESYNC has no target); a ground station
+        # answering them with its own clock must not disturb the payload's time sync
+        requests = [m for m in gcs.of("TIMESYNC", comp=191) if m.tc1 == 0]
+        assert requests
+        for m in requests[-5:]:
+            gcs.mav.timesync_send(123_456_789, m.ts1)
+        gcs.pump(0.3)
+        assert cnt.get("TIMESYNC") > 0
+        t = now_ns()
+        assert link.timesync.reboots == 0 and abs(link.timesync.to_boot_ns(t)[0] - ap.boot_ns(t)) < 1_000_000
 
 
 def test_falls_back_to_request_data_stream():

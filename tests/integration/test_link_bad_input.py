@@ -14,6 +14,7 @@ import tty
 import pytest
 from mavsim_helpers import TEST_STREAMS, Counter, link_and_sim, wait_until
 
+from aerodisp import messages
 from aerodisp.config import MavlinkConfig
 from aerodisp.mavlink import mavlink2
 from aerodisp.mavlink.link import AutopilotLink
@@ -102,6 +103,35 @@ def test_udp_fuzz_counted_link_keeps_running_and_peer():
         tag = link.tag(now_ns() - 50_000_000)
         assert not tag.stale and tag.q_wxyz is not None
         print(f"udp fuzz: {sent_bad} bad datagrams, rx_errors {st.rx_errors}, attitude {rate:.1f} Hz")
+
+
+def test_foreign_sender_cannot_steal_peer_or_time_sync():
+    """Another system on the link port answers the payload's TIMESYNC requests first, with its own
+    clock: ignored (only the autopilot's answers count), and the link keeps answering the autopilot."""
+    fake = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    fake_mav = mavlink2.MAVLink(None, 255, 190)
+    forged = [0]
+
+    def answer_first(rec):
+        if isinstance(rec, messages.RawMavlink) and rec.direction == "tx":
+            for m in MavParser().feed(rec.data):
+                if m.get_type() == "TIMESYNC" and m.tc1 == 0:
+                    msg = mavlink2.MAVLink_timesync_message(987_654_321, m.ts1)
+                    fake.sendto(bytes(msg.pack(fake_mav)), ("127.0.0.1", port[0]))
+                    forged[0] += 1
+
+    port = [0]
+    with link_and_sim() as (link, ap, records, cnt):
+        port[0] = link.local_port
+        link._on_record = answer_first  # replies leave before the autopilot's main loop answers
+        time.sleep(3.0)
+        t = now_ns()
+        est = link.timesync.to_boot_ns(t)
+        assert forged[0] >= 10 and cnt.get("TIMESYNC") >= 2 * forged[0] - 2  # both answers arrived
+        assert est is not None and abs(est[0] - ap.boot_ns(t)) < 1_000_000
+        assert link.timesync.reboots == 0 and link.status().reboots == 0
+        assert link.transport.peer[1] == ap.local_port("companion")
+    fake.close()
 
 
 def test_bad_handler_is_counted_not_fatal():

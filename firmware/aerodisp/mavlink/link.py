@@ -212,15 +212,17 @@ class AutopilotLink:
             self.rx_bytes += len(data)
             self._record(messages.RawMavlink(t_mono_ns=t_rx, direction="rx", data=data))
             msgs = self.parser.feed(data)
-            if datagrams:
-                self.parser.reset()  # a frame never spans datagrams: a partial one is damage
-                if msgs:
-                    self.transport.accept_peer()
+            from_ap = False
             for m in msgs:
                 try:
-                    self._dispatch(m, t_rx)
+                    from_ap |= self._dispatch(m, t_rx)
                 except Exception:  # noqa: BLE001 - a message that breaks our own handling is bad input
                     self.dispatch_errors += 1
+            if datagrams:
+                self.parser.reset()  # a frame never spans datagrams: a partial one is damage
+                # udpin answers the sender of the autopilot's frames (anyone's, until it is known)
+                if from_ap or (msgs and self.autopilot_sysid is None):
+                    self.transport.accept_peer()
 
     def _schedule_reopen(self) -> None:
         if self._reopen_at_ns is None:
@@ -240,7 +242,8 @@ class AutopilotLink:
         if self._state == "down":
             self._set_state("connecting", f"{self.transport.ep} reopened", messages.SEV_NOTICE)
 
-    def _dispatch(self, m, t_rx: int) -> None:
+    def _dispatch(self, m, t_rx: int) -> bool:
+        """Handle one decoded message; True if it came from the autopilot."""
         self.rx_msgs += 1
         tp = m.get_type()
         src_sys, src_comp = m.get_srcSystem(), m.get_srcComponent()
@@ -257,7 +260,9 @@ class AutopilotLink:
                 self.requester.reset()
         self.rates.mark(tp, t_rx)
         if tp == "TIMESYNC":
-            if m.tc1 != 0:
+            # only the autopilot's answers: a ground station that answers our (forwarded) requests
+            # with its own clock comes back through the autopilot too
+            if m.tc1 != 0 and from_ap:
                 s = self.timesync.on_reply(m.ts1, m.tc1, t_rx)
                 if s is not None:
                     self._sync_lost_reported = False
@@ -279,6 +284,7 @@ class AutopilotLink:
                 fn(m, t_rx)
             except Exception:  # noqa: BLE001 - one broken handler must not silence the others
                 self.handler_errors += 1
+        return from_ap
 
     def _on_autopilot_heartbeat(self, sysid: int, t_rx: int) -> None:
         if self.autopilot_sysid != sysid:

@@ -3,8 +3,8 @@ already open file descriptor (a pty master held by a test or a parent process).
 
 Connection strings (used by `mavlink.autopilot` and the simulated autopilot's links):
 
-    udpin:HOST:PORT        bind HOST:PORT and wait; replies go to whoever last sent a valid frame
-                           (what mavlink-router and ArduPilot SERIALx-over-network do). PORT 0 = ephemeral.
+    udpin:HOST:PORT        bind HOST:PORT and wait; replies go to the address the autopilot's frames come
+                           from (what mavlink-router and ArduPilot SERIALx-over-network do). PORT 0 = ephemeral.
     udpout:HOST:PORT       send to HOST:PORT from an ephemeral local port; read replies on that port
     serial:DEVICE[:BAUD]   pyserial, e.g. serial:/dev/serial0:921600 (BAUD default 115200)
     pty:DEVICE             a pseudo-terminal slave opened with pyserial (the baud rate means nothing there)
@@ -196,7 +196,7 @@ class UdpTransport(Transport):
 
     def accept_peer(self) -> None:
         """udpin: reply to the sender of the last datagram. The link calls this only when that
-        datagram held a valid MAVLink frame, so junk from elsewhere cannot steal the link."""
+        datagram held a frame from the autopilot, so junk or another sender cannot steal the link."""
         if self.ep.kind == "udpin" and self.last_addr is not None:
             self.peer = self.last_addr
 
