@@ -37,7 +37,9 @@ from aerodisp.measure.camera import CameraModel
 
 DEFAULT_DEPTH_UNIT_MM = 0.2  # TUM's 5000 per metre
 _TS_RE = re.compile(r"^\d+(\.\d+)?$")
-_PNG_FAST = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE]
+# Sensor noise makes frames nearly incompressible: the fastest zlib settings lose ~10 % in size.
+_PNG_FAST = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE,
+             cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB]
 
 
 class FolderError(CaptureError, ConfigError):
