@@ -63,13 +63,13 @@ def gcs():
 def test_routing_acks_and_per_link_intervals(gcs):
     with link_and_sim(gcs=f"udpout:127.0.0.1:{gcs.port}") as (link, ap, _, cnt):
         assert wait_until(lambda: link.status().state == "up", 3.0)
-        gcs.pump(1.5)
+        gcs.pump(1.2)
         # the autopilot's own HEARTBEAT reaches a silent GCS link; the companion's does not
         assert len(gcs.of("HEARTBEAT", comp=1)) >= 1
         assert gcs.of("HEARTBEAT", comp=191) == []
         gcs.mav.heartbeat_send(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0)
         t_spoke = time.monotonic()
-        gcs.pump(1.5)
+        gcs.pump(1.2)
         assert len(gcs.of("HEARTBEAT", comp=191, since=t_spoke)) >= 1  # now it is routed
         # a command for a camera component: routed only once that component has spoken on the
         # companion link, then forwarded there and not ACKed by the autopilot
@@ -113,7 +113,7 @@ def test_routing_acks_and_per_link_intervals(gcs):
         assert len(gcs.of("GLOBAL_POSITION_INT")) == 1
         # the interval was set for the GCS link only: ATTITUDE at 10 Hz there, none to the companion
         t0 = time.monotonic()
-        gcs.pump(2.0)
+        gcs.pump(1.5)
         n_att = len(gcs.of("ATTITUDE", since=t0))
         assert n_att / (time.monotonic() - t0) == pytest.approx(10.0, rel=0.15)
         assert cnt.get("ATTITUDE") == 0
@@ -141,3 +141,14 @@ def test_falls_back_to_request_data_stream():
         assert not st.use_message_interval
         assert ap.acks[(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink2.MAV_RESULT_UNSUPPORTED)] >= 1
         assert cnt.get("ATTITUDE_QUATERNION") >= 10
+
+
+def test_encoders_take_the_autopilots_system_id():
+    """Components of the payload live under the autopilot's system id, learned from its HEARTBEAT."""
+    with link_and_sim(system_id=7) as (link, ap, _, cnt):
+        early = link.encoder(100)
+        assert early.srcSystem == 1  # cfg.source_system until the autopilot is heard
+        assert wait_until(lambda: cnt.get("LOCAL_POSITION_NED") > 3, 5.0)  # streams asked of system 7
+        assert link.status().autopilot_sysid == 7
+        assert early.srcSystem == 7 and link.encoder(101).srcSystem == 7
+        assert ap.link("companion").routes >= {(7, 191)}
