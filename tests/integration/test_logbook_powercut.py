@@ -78,6 +78,7 @@ def _check_repaired(log_dir: Path, names: set[str]) -> None:
 def _lane(cmd_for, wait_ready, log_dir: Path, kills: int, seed: int, out: list, errors: list) -> None:
     rng = random.Random(seed)
     seen: set[str] = set()
+    checked: set[str] = set()
     try:
         for _ in range(kills):
             before = {d.name for d in log_dir.iterdir()} if log_dir.is_dir() else set()
@@ -89,9 +90,10 @@ def _lane(cmd_for, wait_ready, log_dir: Path, kills: int, seed: int, out: list, 
                 assert p.poll() is None, p.stdout.read()[-2000:]
             finally:
                 t_kill = _kill_group(p) if p.poll() is None else time.monotonic_ns()
-            repaired_before = set(seen)
+            previous = set(seen)
             out.append(_check_killed(log_dir, t_kill, seen))
-            _check_repaired(log_dir, repaired_before)
+            _check_repaired(log_dir, previous - checked)  # each killed segment checked once after its repair
+            checked |= previous
     except BaseException as e:  # surfaced by the test thread
         errors.append(e)
 

@@ -125,3 +125,26 @@ def test_full_frames_at_their_low_rates(tmp_path):
     rep = scan(next(tmp_path.rglob("*.mcap")))
     assert rep.counts["/camera/full/rgb"] == 3 and rep.counts["/camera/full/depth"] == 15
     assert rep.counts["/camera/crops/rgb"] == rep.counts["/camera/crops/depth"] == 180
+
+
+def test_events_reach_the_ground_and_the_log_once(tmp_path):
+    """The supervisor wires on_event to its bus, which feeds every record back through put()."""
+    seen: list[messages.Event] = []
+    box: dict = {}
+
+    def bus(ev: messages.Event) -> None:
+        seen.append(ev)
+        box["rec"].put(ev)
+
+    box["rec"] = rec = Recorder(BASE, tmp_path, session(), on_event=bus)
+    with rec:
+        rec.start_segment("arm")
+        rec.put(messages.Event(time.monotonic_ns(), 6, "measure", "target t0 lost"))
+        rec.stop_segment("disarm")
+    logged = [json.loads(m.data)["text"] for t, m in _read(next(tmp_path.rglob("*.mcap")))[1] if t == "/events"]
+    assert [e.text for e in seen] == [logged[0], "recording " + rec_name(tmp_path) + " stopped (disarm)"]
+    assert logged == [seen[0].text, "target t0 lost", seen[1].text]  # each once, the segment's last one too
+
+
+def rec_name(d: Path) -> str:
+    return next(p.name for p in d.iterdir() if p.is_dir())

@@ -371,7 +371,7 @@ class Recorder:
         seg = self._seg
         if seg is None:
             return True, "not recording"
-        self._emit(messages.SEV_INFO, f"recording {seg.path.name} stopped ({reason})")
+        self._emit(messages.SEV_INFO, f"recording {seg.path.name} stopped ({reason})", last=True)
         self._close_file()
         self._finish_segment(reason)
         return True, f"stopped {seg.path.name}"
@@ -445,7 +445,7 @@ class Recorder:
         if free < reserve:
             why = f"storage low: {free / MB:.1f} MB free, reserve {self.cfg.reserve_mb:.0f} MB"
             if self._seg is not None:
-                self._emit(messages.SEV_CRITICAL, f"recording stopped: {why}")
+                self._emit(messages.SEV_CRITICAL, f"recording stopped: {why}", last=True)
                 self._close_file()
                 self._finish_segment(why)
             self._low_reason = why
@@ -510,10 +510,14 @@ class Recorder:
                 self._seg = None
         self._emit(messages.SEV_CRITICAL, f"recording stopped: {why}; measuring continues", write=False)
 
-    def _emit(self, severity: int, text: str, write: bool = True) -> None:
+    def _emit(self, severity: int, text: str, write: bool = True, last: bool = False) -> None:
+        """Tell the ground through on_event; the supervisor's bus brings the event back through put(),
+        so it is written here directly only when nobody listens (else it would be logged twice), or
+        when it is the `last` of a segment (its copy from the bus arrives after the file is closed)."""
         ev = messages.Event(now_ns(), severity, "logbook", text)
         seg = self._seg
-        if write and seg is not None and seg.file is not None and not seg.file.closed:
+        direct = write and (self._on_event is None or last)
+        if direct and seg is not None and seg.file is not None and not seg.file.closed:
             try:
                 self._write_record(ev)
             except OSError:
