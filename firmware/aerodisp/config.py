@@ -194,6 +194,7 @@ class LogbookConfig:
     prune_oldest: bool = False
     queue_max_records: int = field(default=4096, metadata=rng(16))
     queue_max_frames: int = field(default=32, metadata=rng(1, 1024))  # frames awaiting crops (memory bound)
+    crop_layout: str = field(default="mosaic", metadata=choices("mosaic", "per_target"))  # one image/frame or one/target
 
 
 @dataclass(frozen=True)
