@@ -216,6 +216,7 @@ class MavlinkConfig:
     stale_after_s: float = field(default=0.5, metadata=rng(0.01, 10.0))
     link_timeout_s: float = field(default=3.0, metadata=rng(0.5, 60.0))
     reconnect_max_s: float = field(default=8.0, metadata=rng(0.1, 120.0))  # backoff cap
+    sync_lost_after_s: float = field(default=5.0, metadata=rng(0.5, 120.0))  # no TIMESYNC reply: event
 
     def __post_init__(self):
         from aerodisp.mavlink.transport import parse_endpoint

@@ -19,12 +19,13 @@ def _events(records) -> list[str]:
 
 
 def test_silent_autopilot_goes_stale_then_recovers_on_same_port():
-    with link_and_sim(link_kw={"link_timeout_s": 0.5}) as (link, ap, records, cnt):
+    with link_and_sim(link_kw={"link_timeout_s": 0.5, "sync_lost_after_s": 1.0}) as (link, ap, records, cnt):
         assert wait_until(lambda: cnt.get("LOCAL_POSITION_NED") > 5, 5.0)
         port = link.local_port
         ap.stop()
         assert wait_until(lambda: link.status().state == "stale", 2.0), link.status()
         assert wait_until(lambda: link.status().reconnects >= 1, 3.0)
+        assert wait_until(lambda: any("time sync lost" in e for e in _events(records)), 2.0)
         assert link.local_port == port  # reopening keeps the bound port, so the autopilot finds it again
         # a fresh autopilot (nothing requested yet) on the same port: up again, streams asked again
         ap2 = SimAutopilot(SimAutopilotParams(companion=f"udpout:127.0.0.1:{port}", gcs=None)).start()
@@ -39,6 +40,9 @@ def test_silent_autopilot_goes_stale_then_recovers_on_same_port():
             ap2.stop()
         ev = _events(records)
         assert any("stale" in e for e in ev) and any("talks again" in e for e in ev)
+        assert any("time sync regained" in e for e in ev)
+        lost = [r for r in records if isinstance(r, messages.Event) and "time sync lost" in r.text]
+        assert lost[0].severity == messages.SEV_WARNING
 
 
 def test_serial_port_vanishes_and_returns(tmp_path):

@@ -25,7 +25,6 @@ from aerodisp.mavlink.timesync import TimeSync
 from aerodisp.mavlink.transport import TransportError, UdpTransport, make_transport
 from aerodisp.timebase import now_ns
 
-SYNC_LOST_AFTER_NS = 5_000_000_000
 RX_POLL_S = 0.05
 TIMER_STEP_S = 0.005
 _TIMED = ("ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT")
@@ -265,7 +264,9 @@ class AutopilotLink:
             if m.tc1 != 0 and from_ap:
                 s = self.timesync.on_reply(m.ts1, m.tc1, t_rx)
                 if s is not None:
-                    self._sync_lost_reported = False
+                    if self._sync_lost_reported:
+                        self._sync_lost_reported = False
+                        self._event(messages.SEV_INFO, "time sync regained")
                     self._record(s)
                     if s.reboot:
                         self._on_reboot("TIMESYNC boot time jumped back")
@@ -342,6 +343,7 @@ class AutopilotLink:
             # silent port: reopen it (a USB adapter replugged comes back as a new device instance)
             self._schedule_reopen()
         last = self.timesync.last_sample_ns
-        if last is not None and t - last > SYNC_LOST_AFTER_NS and not self._sync_lost_reported:
+        if last is not None and t - last > self.cfg.sync_lost_after_s * 1e9 and not self._sync_lost_reported:
             self._sync_lost_reported = True
-            self._event(messages.SEV_WARNING, "time sync lost: no TIMESYNC reply for 5 s")
+            self._event(messages.SEV_WARNING,
+                        f"time sync lost: no TIMESYNC reply for {self.cfg.sync_lost_after_s:.0f} s")
