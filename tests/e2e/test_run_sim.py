@@ -49,15 +49,22 @@ class _Ground(threading.Thread):
         self.port = self.sock.getsockname()[1]
         self.parser = mav.MAVLink(None)
         self.parser.robust_parsing = True
+        self.gcs = mav.MAVLink(None, srcSystem=255, srcComponent=190)  # ArduPilot routes only to links that spoke
+        self.mav = mav
         self.heartbeats: Counter = Counter()
         self.types: Counter = Counter()
         self.stop = threading.Event()
 
     def run(self):
         deadline = time.monotonic() + 120
+        peer, next_hb = None, 0.0
         while not self.stop.is_set() and time.monotonic() < deadline:
+            if peer is not None and time.monotonic() >= next_hb:
+                hb = self.gcs.heartbeat_encode(self.mav.MAV_TYPE_GCS, self.mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+                self.sock.sendto(hb.pack(self.gcs), peer)
+                next_hb = time.monotonic() + 1.0
             try:
-                data, _ = self.sock.recvfrom(65535)
+                data, peer = self.sock.recvfrom(65535)
             except TimeoutError:
                 continue
             for m in self.parser.parse_buffer(data) or []:
