@@ -99,3 +99,29 @@ def test_truncated_file_keeps_every_complete_chunk(recorded, tmp_path, capsys):
     assert f"{keep} messages" in out and "torn end" in out and "NOT indexed" in out, out
     assert aerodisp_main(["logs", "verify", str(cut)]) == 1
     assert "torn end" in capsys.readouterr().out
+
+
+def test_logs_repair_damaged_rebuilds_a_closed_file(recorded, tmp_path, capsys):
+    import json
+    import shutil
+
+    logs = tmp_path / "logs"
+    shutil.copytree(recorded.parent.parent, logs)
+    f = logs / recorded.parent.name / recorded.name
+    off, length, n_lost = _chunks(f.read_bytes())[3]
+    total = scan(f).messages
+    _damaged_copy(f, f, off + length // 2, b"\x5a" * 32)
+    assert main_quiet(["logs", "repair", str(logs)], capsys) == 0  # closed files are left alone by default
+    assert not (f.parent / (f.name + ".partial")).exists()
+    assert main_quiet(["logs", "repair", str(logs), "--damaged"], capsys) == 0
+    m = json.loads((f.parent / "manifest.json").read_text())
+    assert m["status"] == "repaired" and m["files"][0]["status"] == "repaired"
+    assert (f.parent / (f.name + ".partial")).exists()
+    assert m["files"][0]["messages"] == total - n_lost == read_indexed(f)[0]
+    assert main_quiet(["logs", "verify", str(logs)], capsys) == 0  # sha256 in the manifest is the new file's
+
+
+def main_quiet(argv, capsys) -> int:
+    rc = aerodisp_main(argv)
+    capsys.readouterr()
+    return rc

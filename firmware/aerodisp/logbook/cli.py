@@ -148,7 +148,7 @@ def _cmd_repair(a) -> int:
 
     segments(Path(a.path))  # the one-line error for a bad path
     cfg = LogbookConfig()
-    lines = repair_unfinished(Path(a.path), cfg.chunk_size_bytes, cfg.zstd_level)
+    lines = repair_unfinished(Path(a.path), cfg.chunk_size_bytes, cfg.zstd_level, damaged=a.damaged)
     for line in lines or ["nothing to repair"]:
         print(line)
     return 0
@@ -211,6 +211,7 @@ def register(subparsers) -> None:
     q.add_argument("-o", "--out", help="CSV file (default: stdout)")
     q = add("repair", _cmd_repair, "rebuild unfinished files (the recorder also does this at start)")
     q.add_argument("path", help="log directory")
+    q.add_argument("--damaged", action="store_true", help="also rebuild closed files that fail verification")
     q = add("serve", _cmd_serve, "serve finished segments read-only over HTTP (Range supported)")
     q.add_argument("dir")
     q.add_argument("--port", type=int, default=8080)

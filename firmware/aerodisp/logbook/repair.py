@@ -103,7 +103,8 @@ def _files_of(seg: Path, m: mf.Manifest) -> list[str]:
     return names
 
 
-def repair_segment(seg: Path, chunk_size_bytes: int, zstd: int) -> list[str]:
+def repair_segment(seg: Path, chunk_size_bytes: int, zstd: int, damaged: bool = False) -> list[str]:
+    """Repair a segment's unfinished files (and, with damaged, closed files that fail a full scan)."""
     m = mf.load(seg)
     lines: list[str] = []
     entries = {f.name: f for f in m.files}
@@ -116,7 +117,8 @@ def repair_segment(seg: Path, chunk_size_bytes: int, zstd: int) -> list[str]:
             changed = True
             continue
         try:
-            res = repair_file(path, chunk_size_bytes, zstd)
+            force = damaged and path.exists() and scan(path).damaged
+            res = repair_file(path, chunk_size_bytes, zstd, force=force)
         except LogFormatError as e:  # empty or not MCAP: nothing to recover, ever
             lines.append(f"{seg.name}/{name}: nothing to recover: {e}")
             old = entries.get(name) or mf.FileEntry(name)
@@ -151,8 +153,10 @@ def repair_segment(seg: Path, chunk_size_bytes: int, zstd: int) -> list[str]:
     return lines
 
 
-def repair_unfinished(log_dir: Path, chunk_size_bytes: int, zstd: int, skip: str | None = None) -> list[str]:
-    """Repair every segment under log_dir left unfinished; one line per repaired file."""
+def repair_unfinished(log_dir: Path, chunk_size_bytes: int, zstd: int, skip: str | None = None,
+                      damaged: bool = False) -> list[str]:
+    """Repair every segment under log_dir left unfinished (with damaged: also every finished one
+    with a damaged file, which costs a full read of every file); one line per repaired file."""
     lines: list[str] = []
     for seg in mf.segment_dirs(log_dir):
         if seg.name == skip:
@@ -162,9 +166,11 @@ def repair_unfinished(log_dir: Path, chunk_size_bytes: int, zstd: int, skip: str
         except Exception as e:  # a broken manifest must not stop the recorder from starting
             lines.append(f"{seg}: {e}")
             continue
-        if m.status == mf.STATUS_RECORDING or any(f.status in (mf.FILE_WRITING, mf.FILE_SEALED) for f in m.files):
+        unfinished = m.status == mf.STATUS_RECORDING or any(f.status in (mf.FILE_WRITING, mf.FILE_SEALED)
+                                                             for f in m.files)
+        if unfinished or damaged:
             try:
-                lines.extend(repair_segment(seg, chunk_size_bytes, zstd))
+                lines.extend(repair_segment(seg, chunk_size_bytes, zstd, damaged))
             except OSError as e:
                 lines.append(f"{seg.name}: cannot repair now: {e.strerror or e}")
     return lines
