@@ -65,9 +65,15 @@ def test_reader_gives_back_what_was_recorded(recorded):
         assert f.extra["t_text"] == ts and f.t_mono_ns == parse_ts_ns(ts)
         assert np.array_equal(f.rgb, cv2.imread(str(recorded / rel)))
     f0 = frames[0]
-    raw = cv2.imread(str(recorded / "depth" / f"{f0.extra['t_text']}.png"), cv2.IMREAD_UNCHANGED)
+    t_d, rel_d = next(ln.split() for ln in (recorded / "depth.txt").read_text().splitlines()
+                      if not ln.startswith("#"))
+    raw = cv2.imread(str(recorded / rel_d), cv2.IMREAD_UNCHANGED)
     assert f0.depth_mm.dtype == np.float32 and np.array_equal(f0.depth_mm == 0, raw == 0)
-    assert np.abs(f0.depth_mm - raw * 0.2).max() < 1e-3 and f0.depth_skew_ns == 0
+    assert np.abs(f0.depth_mm - raw * 0.2).max() < 1e-3
+    # This scenario's depth is 1 ms (+417 ppm drift) after the colour frame: the pairing keeps it.
+    assert f0.depth_skew_ns == parse_ts_ns(t_d) - f0.t_mono_ns == 1_000_000
+    skews = np.array([f.depth_skew_ns for f in frames]) / 1e6
+    assert np.all(np.diff(skews) > 0) and skews[-1] < 1.5
     truth = read_truth_csv(recorded / "truth.csv")
     assert truth["tip"].shape == (len(frames), 4)
     assert np.allclose(truth["tip"][:, 0], [float(f.extra["t_text"]) for f in frames])
@@ -102,11 +108,12 @@ def test_pairing_within_half_a_period_and_unpaired_counted(recorded, tmp_path):
     body[5] = f"{shifted} depth/{shifted}.png"
     del body[2], body[8]
     (d / "depth.txt").write_text("\n".join(["# depth"] + body) + "\n")
+    before = list(FolderSource(recorded).frames())[5].depth_skew_ns
     src = FolderSource(d)
     frames = list(src.frames())
     assert src.stats["unpaired"] == 2
     assert [f.seq for f in frames if f.depth_mm is None] == [2, 9]
-    assert frames[5].depth_skew_ns == 10_000_000
+    assert frames[5].depth_skew_ns - before == 10_000_000
 
 
 def test_unreadable_frames_are_skipped_counted_and_named(recorded, tmp_path):

@@ -269,3 +269,22 @@ def test_sensor_noise_has_the_configured_sigma():
     sigma = np.std((a - b)[flat]) / np.sqrt(2)
     expect = np.sqrt(2.0**2 + 0.02 * level)
     assert sigma == pytest.approx(expect, rel=0.08), (sigma, expect)
+
+
+def test_depth_is_of_its_own_instant_when_skewed_from_rgb():
+    """The stereo pair is not synchronized with the colour sensor: with a 10 ms skew, the depth of a
+    target moving 200 mm/s along z is that of 10 ms later, and the skew drifts and wraps."""
+    roi = [{"name": "tip", "diameter_mm": 25.4, "rest_mm": [110.0, 20.0, 40.0], "patch_mm": [70.0, 70.0],
+            "sine": [{"axis": "z", "freq_hz": 1.0, "amp_mm": 31.83, "phase_rad": 0.0}]}]  # dz/dt = 200 mm/s at t=0
+    prof = profile(CAM_PLAIN, subpixel_sigma_px=0.0, fill_projector_on=1.0)
+    rend = make(prof, roi=roi, render={"depth_skew_ms": 10.0})
+    out = rend.render(0.0, np.random.default_rng(0))
+    c = true_px(rend, out)
+    u, v = int(round(c[0])), int(round(c[1]))
+    z = float(np.median(out.depth_mm[v - 3:v + 3, u - 3:u + 3]))
+    z_expect = 750.0 - (40.0 + 31.83 * np.sin(2 * np.pi * 0.010))
+    assert out.depth_skew_s == pytest.approx(0.010)
+    assert z == pytest.approx(z_expect, abs=0.05) and abs(z - (750.0 - 40.0)) > 1.5
+    drift = make(prof, render={"depth_drift_ppm": 417.0})  # one 30 fps frame per 80 s, as the OAK's RGB drifts
+    assert drift.depth_skew_s(30.0) == pytest.approx(0.01251, abs=1e-5)
+    assert drift.depth_skew_s(60.0) == pytest.approx(0.02502 - 1 / 30.0, abs=1e-5)  # wrapped to the nearest frame

@@ -89,7 +89,7 @@ class SimSource:
             truth = self._truth(t_ns, k, out)
             self._stats["frames"] += 1
             yield Frame(out.rgb, out.depth_mm, t_ns, k, self.camera,
-                        depth_skew_ns=0 if out.depth_mm is not None else None,
+                        depth_skew_ns=int(round(out.depth_skew_s * NS_PER_S)) if out.depth_mm is not None else None,
                         extra={"truth": truth, "t_s": t_s})
 
     def _truth(self, t_ns: int, k: int, out) -> messages.SimTruth:

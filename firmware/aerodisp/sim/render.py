@@ -46,6 +46,7 @@ class RenderOut:
     r_board_cam: np.ndarray  # true camera attitude at the frame instant
     cam_pos_board_mm: np.ndarray  # true camera centre
     targets_mm: np.ndarray  # (N,3) true target centres, board frame, same order as scenario.rois
+    depth_skew_s: float = 0.0  # depth instant minus the frame instant
 
 
 @dataclass(slots=True)
@@ -247,12 +248,26 @@ class Renderer:
         r = self._Rg[i] * (1 - f[:, :, None]) + self._Rg[i + 1] * f[:, :, None]
         return r, c
 
+    def depth_skew_s(self, t_s: float) -> float:
+        """Depth instant minus RGB instant: the mono pair is not synchronized with the colour sensor, so
+        the skew drifts, wrapped to the nearest depth frame (|skew| <= half a period)."""
+        rp = self.sc.render
+        skew = rp.depth_skew_ms * 1e-3 + rp.depth_drift_ppm * 1e-6 * t_s
+        period = 1.0 / self.sc.fps
+        return float((skew + period / 2) % period - period / 2)
+
     def render(self, t_s: float, g: np.random.Generator, want_depth: bool = True) -> RenderOut:
         self._pose_grid(t_s)
         r_mid, c_mid = self._poses(np.array([t_s]))
         r_mid, c_mid = r_mid[0], c_mid[0]
+        skew = self.depth_skew_s(t_s)
+        if skew:
+            r_d, c_d = self.traj.camera_poses_board(np.array([t_s + skew]), self.sc.mount)
+            self._depth_pose = (t_s + skew, r_d[0], c_d[0])
+        else:
+            self._depth_pose = (t_s, r_mid, c_mid)
         img = self._deck(t_s).astype(np.float32)
-        depth_true = self._deck_depth(r_mid, c_mid) if (self.depth is not None and want_depth) else None
+        depth_true = self._deck_depth(*self._depth_pose[1:]) if (self.depth is not None and want_depth) else None
         invalid = np.zeros((self.h, self.w), bool) if depth_true is not None else None
         self._draw_dots(img, t_s)
         for i, plane in enumerate(self.roi_planes):
@@ -264,12 +279,14 @@ class Renderer:
                            plane, shadows=self.sc.render.depth_shadows)
         targets = self.target_positions_mm(np.array([t_s]))[:, 0, :] if self.sc.rois else np.zeros((0, 3))
         if depth_true is not None:
+            t_d, r_d, c_d = self._depth_pose
+            at_depth = self.target_positions_mm(np.array([t_d]))[:, 0, :] if skew else targets
             for hole in self.sc.depth_holes:
-                if hole.active(t_s):
-                    self._hole(invalid, hole, targets, r_mid, c_mid)
+                if hole.active(t_d):
+                    self._hole(invalid, hole, at_depth, r_d, c_d)
         rgb = self._expose(img, t_s, g)
         depth = self.depth.apply(depth_true, g, invalid) if depth_true is not None else None
-        return RenderOut(rgb, depth, r_mid, c_mid, targets)
+        return RenderOut(rgb, depth, r_mid, c_mid, targets, skew if depth is not None else 0.0)
 
     def _roi_pos(self, i: int, ts: np.ndarray) -> np.ndarray:
         return np.asarray(self.sc.rois[i].rest_mm) + self.motions[i].displacement_mm(ts)
@@ -362,6 +379,11 @@ class Renderer:
         hx, hy = plane.half_mm
         corners = np.array([[-hx, -hy, 0], [hx, -hy, 0], [hx, hy, 0], [-hx, hy, 0]]) @ plane.basis.T
         sets = [np.einsum("ij,ik->jk", r_e[k], (p_e[k] + corners - c_e[k]).T).T for k in range(2)]
+        t_d, r_d, c_d = self._depth_pose
+        skewed = depth_true is not None and t_d != t_s
+        if skewed:
+            p_d = pos_fn(np.array([t_d]))[0]
+            sets.append((p_d + corners - c_d) @ r_d)
         if min(float(s_[:, 2].min()) for s_ in sets) <= 1.0:
             return
         pad = 12 if shadows and depth_true is not None else 0
@@ -415,7 +437,12 @@ class Renderer:
                 sub = view[sv, su]
                 sub += cov[..., None] * (plane.disc_bgr - sub)
         if depth_true is not None and plane.rect_bgr is not None:
-            nd = float(plane.basis[:, 2] @ (p_e[2] - cc_mid))
+            if skewed:  # the depth map is of another instant than the colour image
+                a_mid, b_mid, inv_d = _apply_h(plane_homographies(r_d[None], c_d[None], p_d[None], plane.basis), rx, ry)
+                a_mid, b_mid, inv_mid, cc_mid, p_mid = a_mid[0], b_mid[0], inv_d[0], c_d, p_d
+            else:
+                p_mid = p_e[2]
+            nd = float(plane.basis[:, 2] @ (p_mid - cc_mid))
             z_obj = nd * inv_mid
             inside = (np.abs(a_mid) <= hx) & (np.abs(b_mid) <= hy) & (z_obj > 0)
             dz = depth_true[v0:v1, u0:u1]

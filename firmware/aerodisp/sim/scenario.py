@@ -111,6 +111,8 @@ class RenderParams:
     drop_prob: float = field(default=0.0, metadata=rng(0.0, 0.9))
     projector: bool = True  # IR dot projector: sets the depth fill factor
     depth: bool = True
+    depth_skew_ms: float = field(default=0.0, metadata=rng(-100.0, 100.0))  # depth instant - RGB instant
+    depth_drift_ppm: float = field(default=0.0, metadata=rng(-5000.0, 5000.0))  # its drift (OAK: ~400 ppm)
     depth_shadows: bool = True  # stereo occlusion band beside targets nearer than their background
     ground_reflectance: float = field(default=0.35, metadata=rng(0.0, 1.0))
     ground_texture: float = field(default=0.15, metadata=rng(0.0, 1.0))  # relative contrast of the deck
