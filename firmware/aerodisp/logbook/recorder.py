@@ -120,6 +120,7 @@ class Recorder:
         self._rate_rgb = _Rate(cfg.full_frame_hz)
         self._rate_depth = _Rate(cfg.full_depth_hz)
         self.repaired: list[str] = self.repair_unfinished()
+        self._used_bytes = st.used_bytes(self.log_dir)
         self._thread = threading.Thread(target=self._run, name="logbook-writer", daemon=True)
         self._thread.start()
         if cfg.enabled and cfg.record_on_start:
@@ -333,9 +334,7 @@ class Recorder:
         x0s, y0s, cw, ch = images.crop_windows(img.shape[1], img.shape[0], u, v, size_px)
         kind = "depth" if depth else "rgb"
         if self.cfg.crop_layout == "mosaic":
-            mosaic = np.empty((ch, cw * len(names)) + img.shape[2:], img.dtype)
-            for k, (x0, y0) in enumerate(zip(x0s, y0s, strict=True)):
-                mosaic[:, k * cw:(k + 1) * cw] = img[y0:y0 + ch, x0:x0 + cw]
+            mosaic = np.concatenate([img[y0:y0 + ch, x0:x0 + cw] for x0, y0 in zip(x0s, y0s, strict=True)], axis=1)
             self._write_image(chs.mosaic_topic(kind), depth, t, seq, images.mosaic_frame_id(names, x0s, y0s), mosaic)
             return
         for name, x0, y0 in zip(names, x0s, y0s, strict=True):
