@@ -11,9 +11,9 @@ of mcap in the process) keeps mcap's level 3. Pinned to mcap 1.6.0: on another v
 not installed and chunks stay at level 3 (`shim_active()` says so, the recorder reports it).
 tests/unit/test_logbook_shims.py proves the chunks are byte-identical to zstandard level 1 output.
 
-2. A faster ChunkBuilder.add_message: one struct.pack per message record instead of five packs and
-a seek back for the length (mcap's RecordBuilder), byte-identical output (tested), about 3x less
-CPU per message: the logbook writes about 1300 messages per second.
+2. A faster ChunkBuilder.add_message (and message index records): one struct.pack per record
+instead of a pack and a write per field plus a seek back for the length (mcap's RecordBuilder);
+byte-identical output (tested), about 3x less CPU per message.
 """
 
 from __future__ import annotations
@@ -96,6 +96,14 @@ def _fast_chunk_builder():
     from mcap._chunk_builder import ChunkBuilder
     from mcap.records import MessageIndex
 
+    class FastMessageIndex(MessageIndex):
+        """Same record, one struct.pack instead of two packs and two writes per message."""
+
+        def write(self, stream) -> None:
+            n = len(self.records)
+            flat = [x for rec in self.records for x in rec]
+            stream._buffer.write(struct.pack(f"<BQHI{2 * n}Q", 0x07, 6 + 16 * n, self.channel_id, 16 * n, *flat))
+
     class FastChunkBuilder(ChunkBuilder):
         def add_message(self, message) -> None:
             self.add(message.channel_id, message.sequence, message.log_time, message.publish_time, message.data)
@@ -111,7 +119,7 @@ def _fast_chunk_builder():
                     self.message_end_time = t
             idx = self.message_indices.get(cid)
             if idx is None:
-                idx = self.message_indices[cid] = MessageIndex(channel_id=cid, records=[])
+                idx = self.message_indices[cid] = FastMessageIndex(channel_id=cid, records=[])
             buf = self.record_writer._buffer
             idx.records.append((t, buf.tell()))
             self.num_messages += 1
