@@ -7,6 +7,8 @@ logger_cpu_ms_per_s: CPU of the writer thread (time.thread_time in that thread, 
     logging work: crops, encoding, zstd-1, CRC, sha256, write, fsync) per second of data.
 logger_process_cpu_ms_per_s: the whole process (adds the synthetic producer), for comparison.
 logger_mb_per_s: bytes written to disk per second of data (MB = 1e6 bytes).
+logger_zstd_floor_ms_per_s: CPU of zstd-1 + CRC32 + sha256 alone over the same chunks, measured right
+    after each trial: the part no Python change can remove, and a gauge of how loaded the machine was.
 
 Three trials of 5 s; the CPU figures are the minimum over the trials (on a shared 2-core machine
 other processes only ever add to a thread's CPU time, through cache and core contention), the
@@ -15,11 +17,17 @@ median is reported beside it (logger_cpu_ms_per_s_median).
 
 from __future__ import annotations
 
+import hashlib
 import shutil
 import tempfile
 import time
+import zlib
 from dataclasses import replace
 from pathlib import Path
+
+import zstandard
+from mcap.records import Chunk
+from mcap.stream_reader import StreamReader
 
 from aerodisp.config import LogbookConfig
 from aerodisp.logbook.recorder import Recorder
@@ -27,6 +35,20 @@ from aerodisp.logbook.synth import Workload, feed, session
 
 DURATION_S = 5.0
 TRIALS = 3
+
+
+def _floor_ms(d: Path, data_s: float) -> float:
+    raw = []
+    for f in d.rglob("*.mcap"):
+        with open(f, "rb") as fh:
+            raw += [zstandard.ZstdDecompressor().decompress(r.data, max_output_size=r.uncompressed_size)
+                    for r in StreamReader(fh, emit_chunks=True).records if isinstance(r, Chunk)]
+    cctx = zstandard.ZstdCompressor(level=1)
+    t0 = time.thread_time()
+    for x in raw:
+        hashlib.sha256(cctx.compress(x))
+        zlib.crc32(x)
+    return (time.thread_time() - t0) * 1000 / data_s
 
 
 def _trial() -> dict:
@@ -45,7 +67,7 @@ def _trial() -> dict:
         data_s = frames / 60.0
         return {"cpu": s["writer_cpu_s"] * 1000 / data_s, "proc": proc * 1000 / wall,
                 "mb": s["written_bytes"] / 1e6 / data_s, "msgs": s["messages"] / data_s, "dropped": s["dropped"],
-                "zstd": s["zstd_level"], "layout": cfg.crop_layout}
+                "zstd": s["zstd_level"], "layout": cfg.crop_layout, "floor": _floor_ms(d, data_s)}
     finally:
         shutil.rmtree(d, ignore_errors=True)
 
@@ -58,6 +80,7 @@ def run() -> dict:
         "logger_cpu_ms_per_s_median": round(cpu[len(cpu) // 2], 1),
         "logger_process_cpu_ms_per_s": round(min(t["proc"] for t in trials), 1),
         "logger_mb_per_s": round(sum(t["mb"] for t in trials) / len(trials), 2),
+        "logger_zstd_floor_ms_per_s": round(min(t["floor"] for t in trials), 1),
         "logger_messages_per_s": round(trials[0]["msgs"]),
         "logger_dropped": sum(t["dropped"] for t in trials),
         "logger_zstd_level": trials[0]["zstd"],
