@@ -97,6 +97,8 @@ def test_routing_acks_and_per_link_intervals(gcs):
             ((mavlink2.MAV_CMD_REQUEST_MESSAGE, mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 0),
              mavlink2.MAV_RESULT_ACCEPTED),
             ((mavlink2.MAV_CMD_NAV_TAKEOFF, 0, 0), mavlink2.MAV_RESULT_UNSUPPORTED),
+            ((mavlink2.MAV_CMD_REQUEST_MESSAGE, mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0),
+             mavlink2.MAV_RESULT_ACCEPTED),
             ((mavlink2.MAV_CMD_GET_MESSAGE_INTERVAL, mavlink2.MAVLINK_MSG_ID_ATTITUDE, 0),
              mavlink2.MAV_RESULT_ACCEPTED),
         ]
@@ -111,6 +113,8 @@ def test_routing_acks_and_per_link_intervals(gcs):
         intervals = gcs.of("MESSAGE_INTERVAL")
         assert [(m.message_id, m.interval_us) for m in intervals] == [(mavlink2.MAVLINK_MSG_ID_ATTITUDE, 100_000)]
         assert len(gcs.of("GLOBAL_POSITION_INT")) == 1
+        versions = gcs.of("AUTOPILOT_VERSION")
+        assert len(versions) == 1 and versions[0].capabilities & mavlink2.MAV_PROTOCOL_CAPABILITY_MAVLINK2
         # the interval was set for the GCS link only: ATTITUDE at 10 Hz there, none to the companion
         t0 = time.monotonic()
         gcs.pump(1.5)

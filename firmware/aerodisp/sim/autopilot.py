@@ -363,10 +363,24 @@ class SimAutopilot:
                 self._ack(lk, m, mavlink2.MAV_RESULT_ACCEPTED)
                 lk.mav.heartbeat_send(mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA,
                                       mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 5, mavlink2.MAV_STATE_STANDBY)
+            elif msg_id == mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+                self._ack(lk, m, mavlink2.MAV_RESULT_ACCEPTED)
+                self._send_version(lk)
             else:
                 self._ack(lk, m, mavlink2.MAV_RESULT_FAILED)
+        elif cmd == mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:  # the older way ground stations ask
+            self._ack(lk, m, mavlink2.MAV_RESULT_ACCEPTED)
+            self._send_version(lk)
         else:
             self._ack(lk, m, mavlink2.MAV_RESULT_UNSUPPORTED)
+
+    def _send_version(self, lk: SimLink) -> None:
+        """AUTOPILOT_VERSION as ArduCopter 4.7-dev fills it (MAVSDK and QGC ask on connect)."""
+        caps = (mavlink2.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink2.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | mavlink2.MAV_PROTOCOL_CAPABILITY_MISSION_INT | mavlink2.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET)
+        version = (4 << 24) | (7 << 16) | (0 << 8) | 0  # 4.7.0, FIRMWARE_VERSION_TYPE_DEV = 0
+        lk.mav.autopilot_version_send(caps, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0,
+                                      0x5A17_0000_0000_0000 | self.p.system_id)
 
     def _data_stream(self, lk: SimLink, m, now: int) -> None:
         ids = [STREAM_IDS[n] for n, g in DATA_STREAM_GROUP.items()
