@@ -145,8 +145,8 @@ class Renderer:
         origin = np.asarray(u.board_origin_ned_m)
         cam_ned = np.asarray(u.hover_ned_m) - origin
         height_mm = -cam_ned[2] * 1000.0 + drift_mm[2] + 200.0
-        half_view = height_mm * max(self.w / self.cam.fx, self.h / self.cam.fy) * 0.5 * 1.5
-        half = half_view + float(drift_mm[:2].max()) + 300.0
+        half_view = height_mm * max(self.w / self.cam.fx, self.h / self.cam.fy) * 0.5 * 1.25  # + wobble, lens
+        half = half_view + float(drift_mm[:2].max()) + 100.0
         return half, cam_ned[1] * 1000.0, cam_ned[0] * 1000.0  # board x = east, y = north
 
     def _make_texture(self, g: np.random.Generator) -> None:
@@ -154,36 +154,42 @@ class Renderer:
         half, cx, cy = self._footprint_mm()
         u = self.sc.uav
         h_min_mm = max(100.0, (-(u.hover_ned_m[2] - u.board_origin_ned_m[2]) - u.drift_m) * 1000.0 - 100.0)
-        texel = rp.texture_mm_per_px or max(0.6 * h_min_mm / self.cam.fx, 2.0 * half / 3072.0)
+        # Texels a little finer than the deck's own pixels at the lowest height.
+        texel = rp.texture_mm_per_px or max(0.6 * rp.deck_scale * h_min_mm / self.cam.fx, 2.0 * half / 3072.0)
         n = int(np.ceil(2.0 * half / texel))
         self.tex_mm_per_px = texel
         self.tex_origin_mm = (cx - half, cy - half)
-        # Deck: smooth multi-scale texture (concrete-like), slightly warm grey.
+        # Deck: smooth multi-scale texture (concrete-like), cool grey.
         f = np.zeros((n, n), np.float32)
         for scale_mm, w in ((40.0, 0.6), (8.0, 0.3), (2.0, 0.1)):
             s = max(0.5, scale_mm / texel)
             small = max(4, int(n / s))
             base = g.standard_normal((small, small)).astype(np.float32)
             f += w * cv2.resize(base, (n, n), interpolation=cv2.INTER_CUBIC)
-        f /= max(1e-6, float(f.std()))
-        refl = np.clip(rp.ground_reflectance * (1.0 + rp.ground_texture * f), 0.0, 1.0)
-        tint = np.array([1.03, 1.0, 0.97], np.float32)  # cool grey (BGR): no redness on the deck
-        tex = refl[..., None] * tint * self.illum_dn
-        # The reference board (white) lies in the deck plane; its dots are drawn analytically per frame.
+        f *= np.float32(rp.ground_texture / max(1e-6, float(f.std())))
+        f += 1.0
+        f *= np.float32(rp.ground_reflectance * self.illum_dn)  # DN of a neutral deck, one channel
+        # The reference board (white) lies in the deck plane (its dots are drawn analytically per frame):
+        # an anti-aliased rectangle, computed on its own bounding box only.
         ref = self.sc.reference
         bx, by = ref.center_mm
         bw, bh = ref.board_size_mm
         x0, y0 = self.tex_origin_mm
         c0, c1 = (bx - bw / 2 - x0) / texel, (bx + bw / 2 - x0) / texel
         r0, r1 = (by - bh / 2 - y0) / texel, (by + bh / 2 - y0) / texel
-        cols, rows = np.arange(n) + 0.5, np.arange(n) + 0.5
-        wx = np.clip(np.minimum(cols - c0, c1 - cols) + 0.5, 0, 1)
-        wy = np.clip(np.minimum(rows - r0, r1 - rows) + 0.5, 0, 1)
-        wb = (wy[:, None] * wx[None, :]).astype(np.float32)[..., None]
-        tex = tex * (1 - wb) + wb * rp.patch_reflectance * self.illum_dn
-        self.texture = np.clip(tex, 0, 255).astype(np.uint8)
+        i0, i1 = max(0, int(r0) - 1), min(n, int(np.ceil(r1)) + 1)
+        j0, j1 = max(0, int(c0) - 1), min(n, int(np.ceil(c1)) + 1)
+        if i1 > i0 and j1 > j0:
+            rows, cols = np.arange(i0, i1) + 0.5, np.arange(j0, j1) + 0.5
+            wx = np.clip(np.minimum(cols - c0, c1 - cols) + 0.5, 0, 1)
+            wy = np.clip(np.minimum(rows - r0, r1 - rows) + 0.5, 0, 1)
+            wb = (wy[:, None] * wx[None, :]).astype(np.float32)
+            box = f[i0:i1, j0:j1]
+            box += wb * (np.float32(rp.patch_reflectance * self.illum_dn) - box)
+        tint = (1.03, 1.0, 0.97)  # cool grey (BGR): no redness on the deck
+        self.texture = cv2.merge([cv2.convertScaleAbs(f, alpha=t) for t in tint])
         self.tex_T = np.array([[1 / texel, 0, -x0 / texel], [0, 1 / texel, -y0 / texel], [0, 0, 1.0]])
-        self.deck_bgr = (rp.ground_reflectance * tint * self.illum_dn).astype(np.float32)
+        self.deck_bgr = (rp.ground_reflectance * np.asarray(tint) * self.illum_dn).astype(np.float32)
 
     def _make_objects(self) -> None:
         rp = self.sc.render
