@@ -42,3 +42,18 @@ def test_reboot_detected_streams_requested_again_and_flowing():
         tag = link.tag(t - 100_000_000)
         assert not tag.stale and abs(tag.t_boot_ns - ap.boot_ns(t - 100_000_000)) < 1_000_000
         print(f"reboot detected after {detect_s * 1e3:.0f} ms; streams back at {rate:.1f} Hz")
+
+
+def test_reboot_command_from_the_payload_side():
+    """MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN (param1 = 1) reboots the sim autopilot, as it does ArduPilot."""
+    from aerodisp.mavlink import mavlink2
+
+    with link_and_sim() as (link, ap, records, cnt):
+        cnt.keep = True
+        assert wait_until(lambda: link.timesync.synced, 5.0)
+        link.encoder(191).command_long_send(1, 1, mavlink2.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 0,
+                                            1, 0, 0, 0, 0, 0, 0)
+        assert wait_until(lambda: ap.reboots == 1 and link.status().reboots == 1, 3.0)
+        acks = [m.result for _, m in cnt.log if m.get_type() == "COMMAND_ACK"
+                and m.command == mavlink2.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN]
+        assert acks == [mavlink2.MAV_RESULT_ACCEPTED]

@@ -368,6 +368,9 @@ class SimAutopilot:
                 self._send_version(lk)
             else:
                 self._ack(lk, m, mavlink2.MAV_RESULT_FAILED)
+        elif cmd == mavlink2.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN and p1 == 1.0:  # reboot the autopilot
+            self._ack(lk, m, mavlink2.MAV_RESULT_ACCEPTED)
+            self.request_reboot()
         elif cmd == mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:  # the older way ground stations ask
             self._ack(lk, m, mavlink2.MAV_RESULT_ACCEPTED)
             self._send_version(lk)
