@@ -8,7 +8,7 @@ STAMP := $(VENV)/.installed-stamp
 DURATION ?=
 CONFIG ?= services/aerodisp.toml
 
-.PHONY: run test bench lint venv clean verify-units
+.PHONY: run test bench lint venv clean verify-units browser
 
 venv: $(STAMP)
 
@@ -20,7 +20,12 @@ $(STAMP): pyproject.toml
 run: $(STAMP)
 	$(VENV)/bin/aerodisp run --config $(CONFIG) --rig sim --log-dir logs $(if $(DURATION),--duration $(DURATION),)
 
-test: $(STAMP)
+# Debian's chromium renders the ground web view in tests/integration/test_ground_web.py (skipped without it).
+browser:
+	@command -v chromium >/dev/null || (apt-get update -qq && apt-get install -y -qq chromium) \
+		|| echo "make browser: could not install chromium: the ground web view's browser tests will be skipped"
+
+test: $(STAMP) browser
 	$(PY) -m pytest -q -p no:cacheprovider tests
 
 bench: $(STAMP)

@@ -23,6 +23,13 @@ def register(sub: Any) -> None:
                    help="pymavlink connection to listen on (default udpin:127.0.0.1:14550)")
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
     p.add_argument("--system", type=int, default=255, help="this ground station's MAVLink system id")
+    p.add_argument("--web", metavar="HOST:PORT", default=None,
+                   help="also serve the live view to a browser here (e.g. 127.0.0.1:8080; port 0 = any free "
+                        "port; bind 0.0.0.0 only on a trusted network: anyone reaching it can start recordings)")
+    p.add_argument("--quiet", action="store_true", help="with --web: print only the URL, not every summary")
+    p.add_argument("--sse-renew-s", type=float, default=15.0,
+                   help="with --web: end each live event stream after this many seconds (the page reconnects "
+                        "and loses nothing)")
     p.set_defaults(func=run)
 
 
@@ -102,4 +109,8 @@ def listen(connect: str, duration_s: float | None, out: TextIO, system_id: int =
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.web is not None:
+        from aerodisp.ground.web import serve
+
+        return serve(args.connect, args.web, args.duration, sys.stdout, args.system, args.quiet, args.sse_renew_s)
     return listen(args.connect, args.duration, sys.stdout, args.system)

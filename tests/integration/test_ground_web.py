@@ -1,0 +1,407 @@
+"""The operator's browser view, as flown: Downlink + CameraComponent (real Recorder) -> AutopilotLink
+-> simulated autopilot (routing to its GCS link) -> `aerodisp ground --web` in its own process,
+read over HTTP, rendered by Debian's headless Chromium, and driving the camera's recording with
+POST /api/record (COMMAND_LONG up through the autopilot, COMMAND_ACK back)."""
+
+from __future__ import annotations
+
+import http.client
+import json
+import math
+import os
+import queue
+import shutil
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import urllib.request
+from html.parser import HTMLParser
+from pathlib import Path
+
+import pytest
+from test_camera_mavsdk import make_recorder
+
+from aerodisp.config import DownlinkConfig, MavlinkConfig
+from aerodisp.mavlink.camera import CameraComponent
+from aerodisp.mavlink.downlink import Downlink
+from aerodisp.mavlink.link import AutopilotLink
+from aerodisp.messages import SEV_WARNING, Event, Health, Measurement, TargetSample
+from aerodisp.sim.autopilot import SimAutopilot, SimAutopilotParams
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "unit"))
+from test_camera_component import DirRecording  # noqa: E402  (RecordingControl over a real directory)
+
+pytestmark = pytest.mark.timeout(90)
+NAMES = ["deck0", "deck1", "deck2"]
+AMP_MM, FREQ_HZ = 12.0, 1.5
+SYNC_NS, FREE_BYTES = 250_000, 37 * 2**30
+CHROMIUM = "/usr/bin/chromium"
+
+
+def _z_mm(i: int) -> float | None:
+    return None if i == 2 else 100.0 * (i + 1)  # deck2's depth is not measured: shown as "-"
+
+
+class Rig:
+    """Everything on 127.0.0.1 with ephemeral ports; a feeder thread plays 3 targets at 30 Hz."""
+
+    def __init__(self, log_dir: Path) -> None:
+        self.log_dir = log_dir
+        self.out: queue.Queue[str] = queue.Queue()
+        self.ground = subprocess.Popen(
+            [sys.executable, "-m", "aerodisp", "ground", "--connect", "udpin:127.0.0.1:0", "--web", "127.0.0.1:0",
+             "--sse-renew-s", "0.5"],  # short streams: Chromium's virtual time runs only between them
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        threading.Thread(target=self._drain, daemon=True).start()
+        first, second = self._line(), self._line()
+        assert "udp port" in first, first
+        assert second.startswith("web view at http://127.0.0.1:"), second
+        gcs_port = int(first.rsplit("udp port", 1)[1].strip(" )\n"))
+        self.url = second.split(" at ", 1)[1].strip()
+        self.link = AutopilotLink(MavlinkConfig(autopilot="udpin:127.0.0.1:0"))
+        self.link.start()
+        self.ap = SimAutopilot(SimAutopilotParams(companion=f"udpout:127.0.0.1:{self.link.local_port}",
+                                                  gcs=f"udpout:127.0.0.1:{gcs_port}", jitter_ms=1.0)).start()
+        self.recorder = make_recorder(log_dir)
+        self.cam = CameraComponent(self.link.encoder(100), self.recorder)
+        self.link.add_handler(self.cam.handle)
+        self.link.add_ticker(self.cam.tick, 10.0)
+        self.lock = threading.Lock()
+        self.downlink = Downlink(self.link.encoder(191), DownlinkConfig(summary_hz=2.0, window_s=4.0), NAMES)
+        self.link.add_ticker(self._tick, 10.0)
+        self.stop = threading.Event()
+        self.feeder = threading.Thread(target=self._feed, daemon=True)
+        self.feeder.start()
+
+    def _drain(self) -> None:
+        for line in self.ground.stdout:
+            self.out.put(line)
+
+    def _line(self) -> str:
+        try:
+            return self.out.get(timeout=15)
+        except queue.Empty:
+            raise AssertionError(f"ground web view printed nothing; stderr: {self.ground.stderr.read()}") from None
+
+    def _tick(self, t_ns: int) -> None:
+        with self.lock:
+            self.downlink.tick(t_ns)
+
+    def _feed(self) -> None:
+        t0, k, sent_event = time.monotonic(), 0, False
+        while not self.stop.is_set():
+            t = time.monotonic() - t0
+            x = AMP_MM * math.sin(2 * math.pi * FREQ_HZ * t)
+            targets = [TargetSample(n, "coasting" if i == 2 else "locked", x_mm=x, y_mm=float(i), z_mm=_z_mm(i))
+                       for i, n in enumerate(NAMES)]
+            with self.lock:
+                self.downlink.feed(Measurement(t_mono_ns=time.monotonic_ns(), seq=k, targets=targets))
+                if k % 15 == 0:
+                    st = self.recorder.storage()
+                    self.downlink.feed_health(Health(
+                        t_mono_ns=time.monotonic_ns(), camera_fps=30.0, frames=k, drops=3, latency_ms=12.5,
+                        link_state=self.link.status().state, sync_uncertainty_ns=SYNC_NS,
+                        storage_free_bytes=FREE_BYTES, recording=st.recording, targets_locked=2, targets_total=3))
+                if t > 1.0 and not sent_event:
+                    sent_event = self.downlink.event(Event(time.monotonic_ns(), SEV_WARNING, "track", "deck2 coasting"))
+            k += 1
+            time.sleep(1 / 30)
+
+    def close(self) -> None:
+        self.stop.set()
+        self.feeder.join(2)
+        self.ap.stop()
+        self.link.stop()
+        self.recorder.close()
+        if self.ground.poll() is None:
+            self.ground.terminate()
+            try:
+                self.ground.wait(5)
+            except subprocess.TimeoutExpired:
+                self.ground.kill()
+                self.ground.wait()
+
+
+def get_json(url: str, timeout_s: float = 5.0) -> dict:
+    with urllib.request.urlopen(url, timeout=timeout_s) as r:
+        return json.loads(r.read())
+
+
+def post(url: str, body: bytes, timeout_s: float = 10.0) -> tuple[int, dict]:
+    req = urllib.request.Request(url, data=body, method="POST", headers={"Content-Type": "application/json"})
+    try:
+        with urllib.request.urlopen(req, timeout=timeout_s) as r:
+            return r.status, json.loads(r.read())
+    except urllib.error.HTTPError as e:
+        return e.code, json.loads(e.read())
+
+
+def wait_for(fn, timeout_s: float, what: str, show=None):
+    t_end = time.monotonic() + timeout_s
+    while time.monotonic() < t_end:
+        v = fn()
+        if v:
+            return v
+        time.sleep(0.1)
+    raise AssertionError(f"{what} not within {timeout_s} s" + ("" if show is None else f": {show()}"))
+
+
+@pytest.fixture(scope="module")
+def rig(tmp_path_factory):
+    r = Rig(tmp_path_factory.mktemp("ground_web_logs"))
+    try:
+        # a full 4 s statistics window of every target, health and the event: 10 summaries at 2 Hz
+        wait_for(lambda: (s := get_json(r.url + "api/state"))["summaries"] >= 10 and s["events"]
+                 and s["camera"] and s["summary"]["health"], 20, "10 summaries, an event and the camera",
+                 lambda: {k: v for k, v in get_json(r.url + "api/state").items() if k != "history"})
+        yield r
+    finally:
+        r.close()
+
+
+def _target(summary: dict, name: str) -> dict:
+    return next(t for t in summary["targets"] if t["name"] == name)
+
+
+def test_state_matches_what_was_fed(rig):
+    st = get_json(rig.url + "api/state")
+    assert [t["name"] for t in st["summary"]["targets"]] == NAMES
+    for i, name in enumerate(NAMES):
+        t = _target(st["summary"], name)
+        assert t["lock"] == ("coasting" if i == 2 else "locked")
+        assert abs(t["latest_mm"][0]) <= AMP_MM + 0.01
+        assert t["latest_mm"][1] == pytest.approx(float(i), abs=0.005)  # quantum 0.01 mm
+        if _z_mm(i) is None:
+            assert t["latest_mm"][2] is None and t["rms_mm"][2] is None
+        else:
+            assert t["latest_mm"][2] == pytest.approx(_z_mm(i), abs=0.005)
+        assert t["rms_mm"][0] == pytest.approx(AMP_MM / math.sqrt(2), rel=0.05)
+        assert t["dominant_hz"][0] == pytest.approx(FREQ_HZ, rel=0.02)
+        assert t["rms_mm"][1] == pytest.approx(0.0, abs=0.01)
+        hist = st["history"][name]
+        assert len(hist) >= 8 and all(hist[k][0] < hist[k + 1][0] for k in range(len(hist) - 1))
+    h = st["summary"]["health"]
+    assert h["camera_fps"] == pytest.approx(30.0, abs=0.01) and h["drops"] == 3
+    assert h["latency_ms"] == pytest.approx(12.5, abs=0.05) and h["link_state"] == "up"
+    assert h["sync_uncertainty_ns"] == SYNC_NS and h["storage_free_bytes"] == FREE_BYTES
+    assert (h["targets_locked"], h["targets_total"], h["recording"]) == (2, 3, False)
+    assert st["recording"]["recording"] is False
+    assert any(e["text"] == "track: deck2 coasting" and e["severity"] == SEV_WARNING for e in st["events"])
+    assert st["camera"]["component_id"] == 100 and st["camera"]["system_id"] == rig.cam.system_id
+    assert st["ground_link"]["state"] == "up" and st["decode_errors"] == {}
+
+
+class _ById(HTMLParser):
+    """Text content of every element with an id, from Chromium's serialized DOM."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.text: dict[str, str] = {}
+        self.classes: dict[str, str] = {}
+        self._open: list[str | None] = []
+
+    def handle_starttag(self, tag, attrs):
+        a = dict(attrs)
+        if tag in ("meta", "link", "br", "img", "input"):
+            return
+        self._open.append(a.get("id"))
+        if a.get("id"):
+            self.text.setdefault(a["id"], "")
+            self.classes[a["id"]] = a.get("class") or ""
+
+    def handle_endtag(self, tag):
+        if tag in ("meta", "link", "br", "img", "input"):
+            return
+        if self._open:
+            self._open.pop()
+
+    def handle_data(self, data):
+        for i in self._open:
+            if i:
+                self.text[i] += data
+
+
+def _chromium(*args: str, timeout_s: float = 30.0) -> subprocess.CompletedProcess:
+    if not os.path.exists(CHROMIUM):
+        # the Makefile's `browser` step installs it; try once here too (we are root on the test machine)
+        subprocess.run(["bash", "-c", "command -v chromium || (apt-get update -qq && apt-get install -y -qq chromium)"],
+                       capture_output=True, timeout=600)
+    if not os.path.exists(CHROMIUM):
+        pytest.skip(f"{CHROMIUM} absent and `apt-get install chromium` failed: no browser to render the page")
+    profile = tempfile.mkdtemp(prefix="chromium-profile-")
+    try:
+        return subprocess.run([CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
+                               "--no-first-run", "--disable-background-networking", "--disable-component-update",
+                               "--disable-sync", f"--user-data-dir={profile}", "--virtual-time-budget=5000",
+                               *args], capture_output=True, text=True, timeout=timeout_s)
+    finally:
+        shutil.rmtree(profile, ignore_errors=True)
+
+
+def test_chromium_renders_the_live_page(rig, tmp_path):
+    res = _chromium("--dump-dom", rig.url)
+    assert res.returncode == 0, res.stderr[-2000:]
+    dom = _ById()
+    dom.feed(res.stdout)
+    t = dom.text
+    for name in NAMES:  # rows made by the JS from live data
+        assert t.get(f"target-{name}-name") == name, sorted(t)
+    assert float(t["target-deck1-ly"]) == pytest.approx(1.0, abs=0.005)
+    assert float(t["target-deck1-lz"]) == pytest.approx(200.0, abs=0.005)
+    assert t["target-deck2-lz"] == "-"
+    assert float(t["target-deck0-fx"]) == pytest.approx(FREQ_HZ, rel=0.02)
+    assert t["target-deck0-lock"] == "locked" and "green" in dom.classes["target-deck0-lock"]
+    assert t["target-deck2-lock"] == "coasting" and "amber" in dom.classes["target-deck2-lock"]
+    assert float(t["h-fps"]) == pytest.approx(30.0) and t["h-drops"] == "3" and t["h-link"] == "up"
+    assert t["h-sync"] == "250" and t["h-free"] == "37.0" and t["h-locked"] == "2/3"
+    assert t["h-rec"] == "idle" and t["h-radio"] == "up"
+    assert t["conn"] == "live" and int(t["pushed"].split()[0]) >= 2  # summaries pushed over SSE, rendered
+    assert "deck2 coasting" in t["events"] and "WARN" in t["events"]
+
+    png = tmp_path / "ground_web.png"
+    res = _chromium(f"--screenshot={png}", "--window-size=1280,900", rig.url)
+    assert res.returncode == 0 and png.is_file(), res.stderr[-2000:]
+    _assert_not_blank(png)
+    keep = os.environ.get("AERODISP_SCREENSHOT")  # to look at it: AERODISP_SCREENSHOT=/tmp/x.png pytest ...
+    if keep:
+        shutil.copy(png, keep)
+
+
+def _assert_not_blank(png: Path) -> None:
+    import cv2
+    import numpy as np
+
+    img = cv2.imread(str(png), cv2.IMREAD_COLOR)
+    assert img is not None and img.shape[:2] == (900, 1280), None if img is None else img.shape
+    colours = np.unique((img[::4, ::4] // 32).reshape(-1, 3), axis=0)
+    assert img.std() > 10 and len(colours) >= 8, (img.std(), len(colours))  # text, pills, plots, not one fill
+    # the plot lines: the x axis colour (#4aa3ff, BGR 255,163,74) must be drawn somewhere
+    blue = np.all(np.abs(img.astype(int) - (255, 163, 74)) < 40, axis=2)
+    assert blue.sum() > 50, blue.sum()
+
+
+def test_record_start_stop_and_denied(rig):
+    url = rig.url + "api/record"
+    t_start = time.monotonic()
+    status, r = post(url, b'{"action": "start"}')
+    assert status == 200 and r["result"] == "ACCEPTED" and r["component_id"] == 100, r
+    seg = rig.recorder.storage().segment
+    assert seg is not None and (rig.log_dir / seg).is_dir()
+    st = wait_for(lambda: (s := get_json(rig.url + "api/state"))["recording"]["recording"] and s, 5, "REC state")
+    assert st["record_result"]["result"] == "ACCEPTED"
+    time.sleep(1.5)
+    st = get_json(rig.url + "api/state")
+    elapsed_s = time.monotonic() - t_start
+    # the camera reports the recorder's state as of its last 0.5 s storage poll
+    assert elapsed_s - 0.8 <= st["recording"]["recording_time_s"] <= elapsed_s + 0.1, (st["recording"], elapsed_s)
+    status, r = post(url, b'{"action": "stop"}')
+    assert status == 200 and r["result"] == "ACCEPTED", r
+    assert rig.recorder.storage().recording is False
+    assert list((rig.log_dir / seg).glob("*.mcap")), "segment has no MCAP file"
+    wait_for(lambda: get_json(rig.url + "api/state")["recording"]["recording"] is False, 5, "idle state")
+
+    real = rig.cam.recording
+    rig.cam.recording = DirRecording(rig.log_dir, reserve_bytes=1 << 62)  # the disk is full
+    try:
+        status, r = post(url, b'{"action": "start"}')
+    finally:
+        rig.cam.recording = real
+    assert status == 200 and r["result"] == "DENIED", r
+    wait_for(lambda: any("recording refused: disk full" in e["text"] for e in get_json(rig.url + "api/state")["events"]),
+             5, "the camera's STATUSTEXT with the reason")
+
+
+def test_bad_requests_get_400_and_the_server_lives(rig):
+    url = rig.url + "api/record"
+    for body, words in ((b"{not json", "bad JSON body"), (b'{"action": "explode"}', "unknown action 'explode'"),
+                        (b'["start"]', "expected a JSON object"), (b"", "body of 0 bytes")):
+        status, r = post(url, body)
+        assert status == 400 and words in r["error"] and "\n" not in r["error"], (body, r)
+    status, r = post(rig.url + "api/nothing", b"{}")
+    assert status == 404
+    with pytest.raises(urllib.error.HTTPError) as e:
+        urllib.request.urlopen(rig.url + "nope", timeout=5)
+    assert e.value.code == 404
+    # the server goes on: a raw garbage request, then normal service
+    host, port = rig.url.split("//", 1)[1].rstrip("/").split(":")
+    c = http.client.HTTPConnection(host, int(port), timeout=5)
+    c.putrequest("POST", "/api/record")
+    c.putheader("Content-Length", "banana")
+    c.endheaders()
+    assert c.getresponse().status == 400
+    c.close()
+    assert get_json(rig.url + "api/state")["summaries"] >= 10
+
+
+def _read_sse(resp, until, timeout_s: float = 5.0) -> list[tuple[int, str, dict]]:
+    """(id, event, data) items from an open SSE response until `until(items)` or the stream ends."""
+    items: list[tuple[int, str, dict]] = []
+    cur: dict[str, str] = {}
+    t_end = time.monotonic() + timeout_s
+    while time.monotonic() < t_end and not until(items):
+        raw = resp.fp.readline()
+        if not raw:
+            break  # the server ended the stream
+        line = raw.decode().rstrip("\n")
+        if line == "":
+            if "data" in cur:
+                items.append((int(cur.get("id", -1)), cur.get("event", "message"), json.loads(cur["data"])))
+            cur = {}
+        elif not line.startswith(":") and ": " in line:
+            k, v = line.split(": ", 1)
+            cur[k] = v
+    return items
+
+
+def _sse(rig, path: str, headers: dict | None = None):
+    host, port = rig.url.split("//", 1)[1].rstrip("/").split(":")
+    c = http.client.HTTPConnection(host, int(port), timeout=5)
+    c.request("GET", path, headers=headers or {})
+    resp = c.getresponse()
+    assert resp.status == 200 and resp.getheader("Content-Type") == "text/event-stream"
+    return c, resp
+
+
+def test_sse_pushes_summaries_renews_and_replays_what_was_missed(rig):
+    base = get_json(rig.url + "api/state")["sse_clients"]
+    c, resp = _sse(rig, "/api/events")
+    items = _read_sse(resp, lambda it: any(k == "summary" for _i, k, _d in it))
+    summary = next(d for _i, k, d in items if k == "summary")
+    assert [t["name"] for t in summary["targets"]] == NAMES
+    assert _target(summary, "deck1")["latest_mm"][2] == pytest.approx(200.0, abs=0.005)
+    rest = _read_sse(resp, lambda it: False, timeout_s=3.0)  # --sse-renew-s 0.5: the server ends it
+    assert not resp.fp.readline(), "stream not ended by the server after 0.5 s"
+    c.close()
+    ids = [i for i, _k, _d in items + rest]
+    assert ids == sorted(ids) and len(set(ids)) == len(ids)
+    # EventSource reconnects with the last id it saw: the server replays exactly what came after
+    time.sleep(1.2)
+    last = ids[-1]
+    c, resp = _sse(rig, "/api/events", {"Last-Event-ID": str(last)})
+    replay = _read_sse(resp, lambda it: len(it) >= 2)
+    c.close()
+    assert replay and replay[0][0] == last + 1 and [i for i, _k, _d in replay] == list(range(last + 1, last + 1 + len(replay)))
+    # an id the server never issued (it restarted): told to reload the state
+    c, resp = _sse(rig, "/api/events?after=999999999")
+    first = _read_sse(resp, lambda it: len(it) >= 1)
+    c.close()
+    assert first[0][1] == "resync"
+    wait_for(lambda: get_json(rig.url + "api/state")["sse_clients"] == base, 5, "SSE clients gone")
+
+
+def test_event_hub_drops_a_client_that_does_not_keep_up():
+    from aerodisp.ground.web import CLIENT_QUEUE, REPLAY, EventHub
+
+    hub = EventHub()
+    slow, fast = hub.subscribe(), hub.subscribe()
+    for k in range(CLIENT_QUEUE + 1):
+        hub.publish("summary", {"k": k})
+        fast.q.get_nowait()
+    assert slow.dropped and not fast.dropped and hub.count() == 1 and hub.dropped == 1
+    late = hub.subscribe(after_id=hub.last_id - 3)  # missed 3: gets those 3, in order
+    assert [json.loads(late.q.get_nowait().split(b"data: ")[1])["k"] for _ in range(3)] == [
+        CLIENT_QUEUE - 2, CLIENT_QUEUE - 1, CLIENT_QUEUE]
+    gone = hub.subscribe(after_id=hub.last_id - REPLAY - 5)  # missed more than is kept
+    assert b"event: resync" in gone.q.get_nowait()
