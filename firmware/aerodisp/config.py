@@ -154,7 +154,7 @@ class RigConfig:
 @dataclass(frozen=True)
 class MeasureConfig:
     method: str = field(default="pose", metadata=choices("pose", "dlt"))
-    window_scale: float = field(default=3.0, metadata=rng(1.5, 10.0))
+    window_scale: float = field(default=2.0, metadata=rng(1.5, 10.0))
     hue_red_max_deg: float = field(default=12.0, metadata=rng(1.0, 40.0))
     sat_min: int = field(default=90, metadata=rng(0, 255))
     val_min: int = field(default=50, metadata=rng(0, 255))
@@ -166,7 +166,7 @@ class MeasureConfig:
     min_quality: float = field(default=0.5, metadata=rng(0.0, 1.0))
     area_tol: float = field(default=0.12, metadata=rng(0.01, 1.0))  # area change that means partly hidden
     board_tilt_from: str = field(default="depth", metadata=choices("depth", "pnp"))
-    board_depth_samples: int = field(default=24, metadata=rng(4, 200))  # per side of the board's grid
+    board_depth_samples: int = field(default=16, metadata=rng(4, 200))  # per side of the board's grid
     board_depth_extent: float = field(default=2.5, metadata=rng(0.1, 10.0))  # depth grid / dot quad size
     pnp_tilt_weight: float = field(default=0.5, metadata=rng(0.0, 1.0))  # board tilt: PnP vs depth plane
     board_filter_alpha: float = field(default=0.3, metadata=rng(0.01, 1.0))  # board plane alpha-beta; 1 = off
