@@ -19,39 +19,10 @@ class PatchDepth:
     valid_frac: float
 
 
-def robust_mean(vals: np.ndarray, passes: int = 2) -> float:
-    """Mean after clipping at MAD_K sigmas around the median, twice (sigma from the clipped set).
-
-    The median is taken by a partial sort of a subsample: patches hold up to thousands of pixels
-    and this runs per target per frame."""
-    sub = vals[:: max(1, vals.size // 256)]
-    centre = float(np.partition(sub, sub.size // 2)[sub.size // 2])
-    keep = vals
-    for _ in range(passes):
-        sig = float(keep.std())
-        if sig <= 0.0:
-            break
-        keep = vals[np.abs(vals - centre) <= MAD_K * sig]
-        if keep.size == 0:
-            return centre
-        centre = float(keep.mean())
-    return centre
-
-
-def patch_depth(depth_mm: np.ndarray, u_px: float, v_px: float, half_px: int, min_valid_frac: float) -> PatchDepth:
-    h, w = depth_mm.shape
-    iu, iv = int(round(u_px)), int(round(v_px))
-    x0, x1 = max(iu - half_px, 0), min(iu + half_px + 1, w)
-    y0, y1 = max(iv - half_px, 0), min(iv + half_px + 1, h)
-    full = (2 * half_px + 1) ** 2
-    if x1 <= x0 or y1 <= y0:
-        return PatchDepth(None, 0.0)
-    win = depth_mm[y0:y1, x0:x1]
-    vals = win[win > 0]
-    frac = vals.size / full
-    if frac < min_valid_frac or vals.size < 3:
-        return PatchDepth(None, frac)
-    return PatchDepth(robust_mean(vals), frac)
+def patch_depth(depth_mm: np.ndarray, u_px: float, v_px: float, half_px: int, min_valid_frac: float,
+                stride: int = 1) -> PatchDepth:
+    """Robust mean depth of the (2 half_px + 1)^2 patch centred on (u, v); None when too little is valid."""
+    return patch_depths(depth_mm, [(u_px, v_px)], half_px, min_valid_frac, stride)[0]
 
 
 @dataclass(slots=True)
@@ -74,19 +45,69 @@ def fit_plane_inverse_depth(xn: np.ndarray, yn: np.ndarray, z_mm: np.ndarray, mi
     a = np.column_stack([xn, yn, np.ones_like(xn)])
     inv = 1.0 / z_mm
     keep = np.ones(z_mm.size, bool)
-    p = None
+    p = np.zeros(3)
     for _ in range(2):
-        p, *_ = np.linalg.lstsq(a[keep], inv[keep], rcond=None)
-        zfit = 1.0 / (a @ p)
-        res = z_mm - zfit
-        sig = 1.4826 * float(np.median(np.abs(res[keep] - np.median(res[keep]))))
+        ak = a[keep]
+        p = np.linalg.solve(ak.T @ ak, ak.T @ inv[keep])  # normal equations: 3x3, well conditioned here
+        res = z_mm - 1.0 / (a @ p)
+        dev = np.abs(res - np.mean(res[keep]))
+        k = int(keep.sum()) // 2
+        sig = 1.4826 * float(np.partition(dev[keep], k)[k])
         if sig <= 0:
             break
-        keep = np.abs(res) <= MAD_K * sig
+        keep = dev <= MAD_K * sig
         if keep.sum() < min_count:
             return None
-    assert p is not None
     norm = float(np.linalg.norm(p))
     n = p / norm
     rms = float(np.sqrt(np.mean((z_mm[keep] - 1.0 / (a[keep] @ p)) ** 2)))
     return Plane(n, 1.0 / norm, rms, int(keep.sum()))
+
+
+def _row_median(a: np.ndarray, count: np.ndarray) -> np.ndarray:
+    """Median of the first `count` values of each row once sorted (invalid entries are +inf)."""
+    srt = np.sort(a, axis=1)
+    lo = np.clip((count - 1) // 2, 0, a.shape[1] - 1)
+    hi = np.clip(count // 2, 0, a.shape[1] - 1)
+    r = np.arange(a.shape[0])
+    med = 0.5 * (srt[r, lo].astype(np.float64) + srt[r, hi])
+    return np.where(count > 0, med, np.nan)
+
+
+def patch_depths(depth_mm: np.ndarray, centres: list[tuple[float, float]], half_px: int, min_valid_frac: float,
+                 stride: int = 2) -> list[PatchDepth]:
+    """`patch_depth` for several patches of one size at once, every `stride`-th pixel (stereo depth is
+    correlated over several pixels, so the skipped ones carry little extra information).
+
+    Robust mean per patch: the mean of the values within MAD_K robust sigmas (1.4826 MAD) of the
+    median, which holds with a third of the patch on another surface."""
+    h, w = depth_mm.shape
+    m = 2 * half_px + 1
+    k = len(range(0, m, stride))
+    stack = np.zeros((len(centres), k, k), np.float32)
+    for i, (u, v) in enumerate(centres):
+        iu, iv = int(round(u)) - half_px, int(round(v)) - half_px
+        x0, y0 = max(iu, 0), max(iv, 0)
+        x1, y1 = min(iu + m, w), min(iv + m, h)
+        if x1 <= x0 or y1 <= y0:
+            continue
+        # Keep the sampling grid anchored at the patch's corner when the image edge cuts it.
+        ox, oy = (-(iu - x0)) % stride if iu < 0 else 0, (-(iv - y0)) % stride if iv < 0 else 0
+        sub = depth_mm[y0 + oy:y1:stride, x0 + ox:x1:stride]
+        sx, sy = (x0 + ox - iu) // stride, (y0 + oy - iv) // stride
+        stack[i, sy:sy + sub.shape[0], sx:sx + sub.shape[1]] = sub
+    vals = stack.reshape(len(centres), -1)
+    valid = vals > 0
+    count = valid.sum(1)
+    frac = count / vals.shape[1]
+    centre = _row_median(np.where(valid, vals, np.inf), count)
+    dev = np.abs(vals - centre[:, None])
+    sig = 1.4826 * _row_median(np.where(valid, dev, np.inf), count)
+    keep = valid & (dev <= MAD_K * np.maximum(sig, 1e-3)[:, None])
+    n_k = keep.sum(1)
+    centre = np.where(n_k > 0, np.where(keep, vals, 0.0).sum(1, dtype=np.float64) / np.maximum(n_k, 1), centre)
+    out = []
+    for i in range(len(centres)):
+        ok = frac[i] >= min_valid_frac and count[i] >= 3 and np.isfinite(centre[i])
+        out.append(PatchDepth(float(centre[i]) if ok else None, float(frac[i])))
+    return out

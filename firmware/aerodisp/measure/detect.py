@@ -185,14 +185,19 @@ def measure_discs(bgr: np.ndarray, centres: list[tuple[float, float]], half_px: 
     # and [1, y, y^2] make every window's sum of x^q y^p for q, p <= 2 at once.
     rg = cv2.multiply(red, grown)
     rc = cv2.multiply(red, comp)
-    stack = np.stack([rg, grown, red, rc, comp]).astype(np.float32)  # (5, n * s, s)
+    stack = np.concatenate([rg, grown]).astype(np.float32)  # (2 n s, s)
     pw = _powers(s)
-    rows = (stack.reshape(-1, s) @ pw).reshape(5, n, s, 3)  # one GEMM: per row, sums of x^q
-    mom = (np.swapaxes(rows, 2, 3).reshape(-1, s) @ pw).reshape(5, n, 3, 3).astype(np.float64)  # [c, i, q, p]
+    # Two plain 2D products (a batched matmul calls BLAS once per window and is 100x slower).
+    rows = (stack @ pw).reshape(2, n, s, 3)  # per row: sums of x^q
+    mom = (np.ascontiguousarray(np.swapaxes(rows, 2, 3)).reshape(-1, s) @ pw).reshape(2, n, 3, 3)
+    mom = mom.astype(np.float64)  # [image, window, q: x power, p: y power]
+    totals = [cv2.reduce(x, 1, cv2.REDUCE_SUM, dtype=cv2.CV_32S).reshape(n, s).sum(1, dtype=np.int64)
+              for x in (red, rc, comp)]
+    sum_red, sum_rc, n_c = (t.astype(np.float64) for t in totals)
     m_rg, m_g = mom[0], mom[1]
     n_out = s * s - m_g[:, 0, 0]
     # Background redness: the mean outside the grown disc (means, not medians: this is the hot path).
-    bg = np.where(n_out >= 8, (mom[2][:, 0, 0] - m_rg[:, 0, 0]) / np.maximum(n_out, 1), 0.0)
+    bg = np.where(n_out >= 8, (sum_red - m_rg[:, 0, 0]) / np.maximum(n_out, 1), 0.0)
     m = m_rg - bg[:, None, None] * m_g
     m00 = m[:, 0, 0]
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -201,7 +206,7 @@ def measure_discs(bgr: np.ndarray, centres: list[tuple[float, float]], half_px: 
         vxx = m[:, 2, 0] / m00 - mx * mx
         vyy = m[:, 0, 2] / m00 - my * my
         vxy = m[:, 1, 1] / m00 - mx * my
-        contrast = np.where(mom[4][:, 0, 0] > 0, mom[3][:, 0, 0] / np.maximum(mom[4][:, 0, 0], 1), 0.0) - bg
+        contrast = np.where(n_c > 0, sum_rc / np.maximum(n_c, 1), 0.0) - bg
     half_c = (s - 1) / 2
     out: list[DiscFix | None] = [None] * n
     for i in range(n):

@@ -21,7 +21,7 @@ import numpy as np
 from aerodisp.config import ConfigError, MeasureConfig
 from aerodisp.measure.baseline import DltBaseline
 from aerodisp.measure.camera import CameraModel
-from aerodisp.measure.depth import fit_plane_inverse_depth, patch_depth
+from aerodisp.measure.depth import fit_plane_inverse_depth, patch_depth, patch_depths
 from aerodisp.measure.detect import ColourPass, DiscFix, find_blobs, measure_disc, measure_discs
 from aerodisp.measure.geometry import (
     MirroredLayoutError,
@@ -176,17 +176,32 @@ class Pipeline:
     def _half(self, tr: Track, diam_px: float) -> int:
         return int(math.ceil(0.5 * self.cfg.window_scale * diam_px + max(abs(tr.du_px), abs(tr.dv_px)))) + 1
 
-    def _track_dots(self, img: np.ndarray, t_ns: int) -> bool:
-        preds = [tr.predict() for tr in self.dots]
-        if any(p is None for p in preds):
+    def _window_pass(self, img: np.ndarray) -> dict[int, DiscFix | None]:
+        """Every tracked disc (dots and locked ROIs) measured in one batch of equal windows, keyed by
+        id(track): their predictions need nothing from this frame's pose."""
+        tracks, preds, halves = [], [], []
+        dots_tracked = self.pose is not None and all(tr.predict() is not None for tr in self.dots)
+        for tr in (*self.dots, *self.rois) if dots_tracked else self.rois:
+            pred = tr.predict()
+            if pred is None or tr.radius_px is None:
+                continue
+            tracks.append(tr)
+            preds.append(pred)
+            halves.append(self._half(tr, 2 * tr.radius_px))
+        if not tracks:
+            return {}
+        fixes = measure_discs(img, preds, max(halves), self.cp)
+        return {id(tr): f for tr, f in zip(tracks, fixes, strict=True)}
+
+    def _track_dots(self, pre: dict[int, DiscFix | None], t_ns: int) -> bool:
+        if any(id(tr) not in pre for tr in self.dots):
             for tr in self.dots:
                 tr.miss(t_ns, self.cfg.coast_s)
             return False
-        half = max(self._half(tr, 2 * (tr.radius_px or 5.0)) for tr in self.dots)
-        fixes = measure_discs(img, preds, half, self.cp)
         ok = True
         taken: list[tuple[float, float, float]] = []
-        for tr, f in zip(self.dots, fixes, strict=True):
+        for tr in self.dots:
+            f = pre[id(tr)]
             q = self._check(tr, f, taken)
             if f is not None and q >= self.cfg.min_quality:
                 tr.accept(f, q, t_ns)
@@ -212,7 +227,8 @@ class Pipeline:
         img, depth, t_ns = frame.rgb, frame.depth_mm, frame.t_mono_ns
         self.frames += 1
         cfg = self.cfg
-        board_ok = self._track_dots(img, t_ns) if self.pose is not None else False
+        pre = self._window_pass(img)
+        board_ok = self._track_dots(pre, t_ns) if self.pose is not None else False
         if not board_ok:
             board_ok = self._acquire_board(img, t_ns)
         pose = None
@@ -242,7 +258,7 @@ class Pipeline:
             self._event(t_ns, SEV_WARNING, "reference board lost: no displacement until it is regained")
         self.board_was_ok = board_ok
 
-        samples = self._track_rois(img, t_ns, pose)
+        samples = self._track_rois(img, t_ns, pose, pre)
         if board_ok and pose is not None:
             if cfg.method == "dlt":
                 self._dlt_displacements(samples, depth, pose, dots_px)
@@ -259,7 +275,8 @@ class Pipeline:
         m.latency_ns = time.perf_counter_ns() - t0
         return m
 
-    def _track_rois(self, img: np.ndarray, t_ns: int, pose: Pose | None) -> list[TargetSample]:
+    def _track_rois(self, img: np.ndarray, t_ns: int, pose: Pose | None,
+                    pre: dict[int, DiscFix | None]) -> list[TargetSample]:
         cfg = self.cfg
         taken = [(tr.u_px, tr.v_px, tr.radius_px or 5.0) for tr in self.dots if tr.lock == "locked"]
         samples = []
@@ -270,7 +287,7 @@ class Pipeline:
         for tr, roi in zip(self.rois, self.spec.rois, strict=True):
             diam_px = 2 * tr.radius_px if tr.radius_px else (roi.diameter_mm * scale if scale else 20.0)
             pred = tr.predict()
-            if pred is not None:
+            if pred is not None and id(tr) in pre:
                 # A locked target moves far less than a diameter per frame: its small window, batched.
                 plan.append((pred, self._half(tr, diam_px), diam_px, True))
                 continue
@@ -284,16 +301,11 @@ class Pipeline:
                 continue
             gate = (ACQUIRE_GATE_DIAM if not tr.ever_locked else cfg.reacquire_gate_diam) * diam_px
             plan.append((pred, int(math.ceil(gate)) + 1, gate, False))
-        batch = [i for i, pl in enumerate(plan) if pl is not None and pl[3]]
         fixes: list[DiscFix | None] = [None] * len(plan)
-        if batch:
-            half = max(plan[i][1] for i in batch)  # type: ignore[index]
-            for i, f in zip(batch, measure_discs(img, [plan[i][0] for i in batch], half, self.cp),  # type: ignore[index]
-                            strict=True):
-                fixes[i] = f
-        for i, pl in enumerate(plan):
-            if pl is not None and not pl[3]:
-                fixes[i] = measure_disc(img, pl[0][0], pl[0][1], pl[1], self.cp)
+        for i, (tr, pl) in enumerate(zip(self.rois, plan, strict=True)):
+            if pl is None:
+                continue
+            fixes[i] = pre[id(tr)] if pl[3] else measure_disc(img, pl[0][0], pl[0][1], pl[1], self.cp)
         for tr, pl, f in zip(self.rois, plan, fixes, strict=True):
             if pl is not None and f is not None and math.hypot(f.u_px - pl[0][0], f.v_px - pl[0][1]) > pl[2]:
                 f = None
@@ -307,12 +319,25 @@ class Pipeline:
                 samples.append(TargetSample(tr.name, tr.lock))
         return samples
 
-    def _roi_depth(self, i: int, s: TargetSample, depth: np.ndarray | None, z_guess_mm: float):
+    def _roi_depths(self, idx: list[int], samples: list[TargetSample], depth: np.ndarray | None,
+                    pose: Pose) -> dict[int, tuple[float | None, float | None]]:
+        """Patch depth of each ROI in `idx`: patches of equal pixel size measured together."""
         if depth is None:
-            return None, None
-        half = max(1, int(round(0.5 * self.patch_mm[i] * self._px_per_mm(z_guess_mm))))
-        pd = patch_depth(depth, s.u_px, s.v_px, half, self.cfg.depth_min_valid_frac)
-        return pd.z_mm, pd.valid_frac
+            return {i: (None, None) for i in idx}
+        pts = np.array([self.rois[i].board_pt_mm if self.rois[i].board_pt_mm is not None else
+                        np.zeros(3) for i in idx])
+        z_guess = pose.to_cam(pts)[:, 2]
+        groups: dict[int, list[int]] = {}
+        for i, zg in zip(idx, z_guess.tolist(), strict=True):
+            half = max(1, int(round(0.5 * self.patch_mm[i] * self._px_per_mm(zg))))
+            groups.setdefault(half, []).append(i)
+        out: dict[int, tuple[float | None, float | None]] = {}
+        for half, members in groups.items():
+            pds = patch_depths(depth, [(samples[i].u_px, samples[i].v_px) for i in members], half,
+                               self.cfg.depth_min_valid_frac)
+            for i, pd in zip(members, pds, strict=True):
+                out[i] = (pd.z_mm, pd.valid_frac)
+        return out
 
     def _set_disp(self, i: int, s: TargetSample, xyz: tuple[float | None, float | None, float | None]) -> None:
         o = self.origin[i]
@@ -339,26 +364,28 @@ class Pipeline:
             return []
         uv = np.array([[samples[i].u_px, samples[i].v_px] for i in idx])
         norm = self._normalize(uv)
+        zs = self._roi_depths(idx, samples, depth, pose)
+        z_cam = np.array([np.nan if zs[i][0] is None else zs[i][0] for i in idx])
+        rays = np.column_stack([norm, np.ones(len(idx))])
+        p_all = pose.to_board(rays * z_cam[:, None])  # NaN rows where there is no depth
         out = []
         for j, i in enumerate(idx):
             s, tr = samples[i], self.rois[i]
-            xn, yn = float(norm[j, 0]), float(norm[j, 1])
-            z_guess = float(pose.to_cam(tr.board_pt_mm)[2]) if tr.board_pt_mm is not None else float(pose.t[2])
-            z_cam, frac = self._roi_depth(i, s, depth, z_guess)
-            s.depth_valid_frac = frac
-            if z_cam is not None:
-                p_b = pose.to_board(np.array([xn * z_cam, yn * z_cam, z_cam]))
+            s.depth_valid_frac = zs[i][1]
+            if math.isfinite(z_cam[j]):
+                p_b = p_all[j]
                 self.height_mm[i] = float(p_b[2])
                 xyz = (float(p_b[0]), float(p_b[1]), float(p_b[2]))
             else:
                 # No depth here: cut the ray with the target's last known height (the board's if never
                 # measured) for x, y; z stays empty.
-                p_b = pose.ray_at_height(xn, yn, self.height_mm[i] if self.height_mm[i] is not None else 0.0)
+                h = self.height_mm[i]
+                p_b = pose.ray_at_height(float(norm[j, 0]), float(norm[j, 1]), h if h is not None else 0.0)
                 if p_b is None:
                     continue
-                xyz = (float(p_b[0]), float(p_b[1]), None) if self.height_mm[i] is not None else (None,) * 3
+                xyz = (float(p_b[0]), float(p_b[1]), None) if h is not None else (None, None, None)
             tr.board_pt_mm = np.asarray(p_b, dtype=np.float64)
-            out.append((i, xyz, z_cam))
+            out.append((i, xyz, zs[i][0]))
         return out
 
     def _pose_displacements(self, samples: list[TargetSample], depth: np.ndarray | None, pose: Pose) -> None:
