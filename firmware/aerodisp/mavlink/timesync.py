@@ -11,8 +11,7 @@ link delays them after it: even the quickest round trip's midpoint is biased. Th
 and lower bounds usually come from different round trips, so the estimate uses the bounds, not
 the midpoints: per 1 s bin the tightest lower and upper bound are kept, and the estimate is the
 line with the largest margin to all of them over the window (for each slope the offsets every
-bound allows form an interval; the slope where it is widest wins, found by golden-section search
-on that concave width). The slope is the drift (held at 0 until MIN_DRIFT_SPAN_S of samples
+bound allows form an interval; the slope where it is widest wins, searched on slope grids). The slope is the drift (held at 0 until MIN_DRIFT_SPAN_S of samples
 exist). The stated 1-sigma uncertainty: the true line lies inside the band (width / sqrt(12) at
 the centre) with a slope somewhere in the range the bounds allow (range / sqrt(12) per second
 away from the centre).
@@ -56,7 +55,10 @@ class TimeSync:
         self._lock = threading.Lock()
         self._pending: collections.OrderedDict[int, None] = collections.OrderedDict()
         self._max_pending = max_pending
-        self._samples: collections.deque[_Sample] = collections.deque()
+        # per 1 s bin: the round trip with the tightest lower bound and the one with the tightest upper
+        self._lo_best: dict[int, _Sample] = {}
+        self._hi_best: dict[int, _Sample] = {}
+        self._newest: _Sample | None = None
         # fit state: offset(t) = a + b (t - t_ref); var(t) = var0 + var_b (t - t_bar)^2
         self._a = 0.0
         self._b = 0.0
@@ -95,9 +97,7 @@ class TimeSync:
                 self._forget()
                 self.reboots += reboot
             s = _Sample(t_mid, rtt, tc1_ns - t_mid)
-            self._samples.append(s)
-            while self._samples and self._samples[0].t_mid_ns < t_mid - self.window_ns:
-                self._samples.popleft()
+            self._add(s)
             used = self._refit()
             self.samples_total += 1
             self.last_sample_ns = t_recv_ns
@@ -173,7 +173,9 @@ class TimeSync:
 
     # ---------------------------------------------------------------- internals
     def _forget(self) -> None:
-        self._samples.clear()
+        self._lo_best.clear()
+        self._hi_best.clear()
+        self._newest = None
         self._have = False
         self._a = self._b = 0.0
         self._utc_minus_mono.clear()
@@ -190,21 +192,26 @@ class TimeSync:
         var = self._var0 + self._var_b * float(t_ns - self._t_bar) ** 2
         return off, math.sqrt(var)
 
+    def _add(self, s: _Sample) -> None:
+        k = s.t_mid_ns // self.bin_ns
+        lo, hi = self._lo_best.get(k), self._hi_best.get(k)
+        if lo is None or s.off_ns - s.rtt_ns / 2 > lo.off_ns - lo.rtt_ns / 2:
+            self._lo_best[k] = s
+        if hi is None or s.off_ns + s.rtt_ns / 2 < hi.off_ns + hi.rtt_ns / 2:
+            self._hi_best[k] = s
+        self._newest = s
+        oldest = (s.t_mid_ns - self.window_ns) // self.bin_ns
+        for d in (self._lo_best, self._hi_best):
+            for old in [b for b in d if b < oldest]:
+                del d[old]
+
     def _refit(self) -> set[int]:
         """Fit the line; returns ids of the samples whose bounds were kept (per-bin extremes)."""
-        lo_best: dict[int, _Sample] = {}
-        hi_best: dict[int, _Sample] = {}
-        for s in self._samples:
-            k = s.t_mid_ns // self.bin_ns
-            lo, hi = lo_best.get(k), hi_best.get(k)
-            if lo is None or s.off_ns - s.rtt_ns / 2 > lo.off_ns - lo.rtt_ns / 2:
-                lo_best[k] = s
-            if hi is None or s.off_ns + s.rtt_ns / 2 < hi.off_ns + hi.rtt_ns / 2:
-                hi_best[k] = s
-        if not lo_best:
+        lo_best, hi_best = self._lo_best, self._hi_best
+        if not lo_best or self._newest is None:
             self._have = False
             return set()
-        newest = self._samples[-1]
+        newest = self._newest
         t_ref, off0 = newest.t_mid_ns, newest.off_ns
         # units for the solver: seconds and microseconds (so the drift comes out in ppm)
         t_lo = np.array([(s.t_mid_ns - t_ref) / 1e9 for s in lo_best.values()])
@@ -233,39 +240,25 @@ def _envelope_fit(t_lo, y_lo, t_hi, y_hi, drift_max: float) -> tuple[float, floa
     [max(lo - b t), min(hi - b t)]; its width g(b) is concave in b. The estimate takes the slope
     where the interval is widest (the line with the largest margin to all bounds) and reports the
     range of slopes where the interval is not empty (or, if no line fits every bound, where it is
-    no worse than the best by MIN_RTT_NS). Returns (b, b_lo, b_hi, width at b); units us and s."""
+    no worse than the best by MIN_RTT_NS). Evaluated on slope grids in one numpy pass each (2.5 ppm
+    steps over +-drift_max, then 0.025 ppm around the best). Returns (b, b_lo, b_hi, width at b);
+    units us and s."""
 
-    def g(b: float) -> float:
-        return float(np.min(y_hi - b * t_hi) - np.max(y_lo - b * t_lo))
+    def widths(b: np.ndarray) -> np.ndarray:
+        return (y_hi[None, :] - b[:, None] * t_hi[None, :]).min(axis=1) - \
+            (y_lo[None, :] - b[:, None] * t_lo[None, :]).max(axis=1)
 
     if drift_max <= 0.0:
-        return 0.0, 0.0, 0.0, g(0.0)
-    lo, hi = -drift_max, drift_max
-    inv_phi = (math.sqrt(5.0) - 1.0) / 2.0
-    x1, x2 = hi - inv_phi * (hi - lo), lo + inv_phi * (hi - lo)
-    g1, g2 = g(x1), g(x2)
-    for _ in range(45):  # golden section: the bracket shrinks to 4e-10 of its start
-        if g1 < g2:
-            lo, x1, g1 = x1, x2, g2
-            x2 = lo + inv_phi * (hi - lo)
-            g2 = g(x2)
-        else:
-            hi, x2, g2 = x2, x1, g1
-            x1 = hi - inv_phi * (hi - lo)
-            g1 = g(x1)
-    b = (lo + hi) / 2.0
-    g_best = g(b)
-    thr = min(0.0, g_best) - MIN_RTT_NS / 1e3
-
-    def edge(inside: float, outside: float) -> float:
-        if g(outside) >= thr:
-            return outside
-        for _ in range(25):  # to 3e-5 ppm
-            mid = (inside + outside) / 2.0
-            if g(mid) >= thr:
-                inside = mid
-            else:
-                outside = mid
-        return inside
-
-    return b, edge(b, -drift_max), edge(b, drift_max), g_best
+        g0 = float(widths(np.zeros(1))[0])
+        return 0.0, 0.0, 0.0, g0
+    coarse = np.linspace(-drift_max, drift_max, int(2 * drift_max / 2.5) + 1)
+    g = widths(coarse)
+    i = int(np.argmax(g))
+    fine = np.linspace(coarse[max(i - 1, 0)], coarse[min(i + 1, coarse.size - 1)], 201)
+    g_fine = widths(fine)
+    j = int(np.argmax(g_fine))
+    b, g_best = float(fine[j]), float(g_fine[j])
+    allowed = coarse[g >= min(0.0, g_best) - MIN_RTT_NS / 1e3]
+    b_lo = min(float(allowed.min()), b) if allowed.size else b
+    b_hi = max(float(allowed.max()), b) if allowed.size else b
+    return b, b_lo, b_hi, g_best
