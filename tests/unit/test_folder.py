@@ -70,10 +70,14 @@ def test_reader_gives_back_what_was_recorded(recorded):
     raw = cv2.imread(str(recorded / rel_d), cv2.IMREAD_UNCHANGED)
     assert f0.depth_mm.dtype == np.float32 and np.array_equal(f0.depth_mm == 0, raw == 0)
     assert np.abs(f0.depth_mm - raw * 0.2).max() < 1e-3
-    # This scenario's depth is 1 ms (+417 ppm drift) after the colour frame: the pairing keeps it.
+    # This scenario's depth runs on its own clock, 1 ms (+417 ppm drift) after the colour frames, which
+    # carry 0.3 ms of jitter: every pairing keeps the skew of the depth frame actually recorded.
     assert f0.depth_skew_ns == parse_ts_ns(t_d) - f0.t_mono_ns == 1_000_000
-    skews = np.array([f.depth_skew_ns for f in frames]) / 1e6
-    assert np.all(np.diff(skews) > 0) and skews[-1] < 1.5
+    depth_ts = {parse_ts_ns(ln.split()[0]) for ln in (recorded / "depth.txt").read_text().splitlines()
+                if not ln.startswith("#")}
+    assert all(f.t_mono_ns + f.depth_skew_ns in depth_ts for f in frames)
+    skews_ms = np.array([f.depth_skew_ns for f in frames]) / 1e6
+    assert np.abs(skews_ms - 1.0).max() < 1.6 and abs(skews_ms.mean() - 1.2) < 0.3
     truth = read_truth_csv(recorded / "truth.csv")
     assert truth["tip"].shape == (len(frames), 4)
     assert np.allclose(truth["tip"][:, 0], [float(f.extra["t_text"]) for f in frames])

@@ -286,5 +286,8 @@ def test_depth_is_of_its_own_instant_when_skewed_from_rgb():
     assert out.depth_skew_s == pytest.approx(0.010)
     assert z == pytest.approx(z_expect, abs=0.05) and abs(z - (750.0 - 40.0)) > 1.5
     drift = make(prof, render={"depth_drift_ppm": 417.0})  # one 30 fps frame per 80 s, as the OAK's RGB drifts
-    assert drift.depth_skew_s(30.0) == pytest.approx(0.01251, abs=1e-5)
-    assert drift.depth_skew_s(60.0) == pytest.approx(0.02502 - 1 / 30.0, abs=1e-5)  # wrapped to the nearest frame
+    period = (1 / 30.0) * (1 + 417e-6)
+    assert drift.depth_skew_s(30.0) == pytest.approx(900 * period - 30.0, abs=1e-9)  # +12.5 ms
+    assert drift.depth_skew_s(60.0) == pytest.approx(1799 * period - 60.0, abs=1e-9)  # -8.3 ms: the nearest frame
+    skews = np.array([drift.depth_skew_s(k / 30.0) for k in range(3000)])
+    assert np.abs(skews).max() <= period / 2 + 1e-12

@@ -87,6 +87,7 @@ class FolderWriter:
         self._pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="png")
         self._pending: list[Future] = []
         self.frames = 0
+        self._last_depth_ts = ""
 
     def write(self, frame: Frame) -> str:
         """Queue one frame; returns its timestamp text (as in rgb.txt and truth.csv)."""
@@ -96,9 +97,11 @@ class FolderWriter:
         self._rgb_txt.write(f"{ts} {rel}\n")
         if frame.depth_mm is not None:
             t_d = format_ts(frame.t_mono_ns + (frame.depth_skew_ns or 0))
-            rel_d = f"depth/{t_d}.png"
-            self._submit(self.root / rel_d, depth_to_png(frame.depth_mm, self.depth_unit_mm))
-            self._depth_txt.write(f"{t_d} {rel_d}\n")
+            if t_d != self._last_depth_ts:  # an unsynced depth frame can be the nearest to two colour frames
+                rel_d = f"depth/{t_d}.png"
+                self._submit(self.root / rel_d, depth_to_png(frame.depth_mm, self.depth_unit_mm))
+                self._depth_txt.write(f"{t_d} {rel_d}\n")
+                self._last_depth_ts = t_d
         truth = frame.extra.get("truth")
         if truth is not None:
             self._write_truth(ts, truth)

@@ -255,12 +255,15 @@ class Renderer:
         return r, c
 
     def depth_skew_s(self, t_s: float) -> float:
-        """Depth instant minus RGB instant: the mono pair is not synchronized with the colour sensor, so
-        the skew drifts, wrapped to the nearest depth frame (|skew| <= half a period)."""
+        """Depth instant minus RGB instant. Hardware-synced (the default) the depth is of the frame's own
+        instant. Otherwise the mono pair runs on its own clock, frames at depth_skew_ms + j * period
+        * (1 + depth_drift_ppm), and each colour frame gets the nearest one (|skew| <= half a period)."""
         rp = self.sc.render
-        skew = rp.depth_skew_ms * 1e-3 + rp.depth_drift_ppm * 1e-6 * t_s
-        period = 1.0 / self.sc.fps
-        return float((skew + period / 2) % period - period / 2)
+        if rp.depth_skew_ms == 0.0 and rp.depth_drift_ppm == 0.0:
+            return 0.0
+        period = (1.0 / self.sc.fps) * (1.0 + rp.depth_drift_ppm * 1e-6)
+        off = rp.depth_skew_ms * 1e-3
+        return float(off + round((t_s - off) / period) * period - t_s)
 
     def render(self, t_s: float, g: np.random.Generator, want_depth: bool = True) -> RenderOut:
         self._pose_grid(t_s)
