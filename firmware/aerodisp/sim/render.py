@@ -13,8 +13,11 @@ noise fields. Per frame:
   images each object at the read-out instant of the row of its centre (the shear inside one small
   window is below 0.05 px at these speeds) and the deck per band of rows;
 - the deck is drawn at 1/deck_scale resolution and upsampled (it is smooth and never measured);
-- the depth map (global-shutter stereo, at the frame instant) is the plane depth per pixel
-  (ray grid dotted with the plane), then DepthSim adds the stereo noise and holes.
+- the depth map (global-shutter stereo, at the frame instant, or at its own clock's nearest frame
+  when not hardware-synced: depth_skew_ms / depth_drift_ppm) is the plane depth per pixel (ray grid
+  dotted with the plane), with stereo shadows beside nearer objects; DepthSim adds the stereo noise
+  and holes.
+- sensor noise: sigma(I) = sqrt(read^2 + shot * I) from a bank of noise fields at random shifts.
 
 Ground truth is the camera pose and target centres at the frame instant (mid-exposure, middle row).
 The projected centre of a tilted disc is not the centre of its ellipse; for a fronto-parallel disc
