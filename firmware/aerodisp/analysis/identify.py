@@ -1,7 +1,7 @@
 """Modal identification helpers on measured displacement series (NaN = not measured).
 
-- `psd_peak_hz`: the spectral peak, refined by a parabola through the log-power of the three bins
-  around it on a zero-padded, Hann-windowed periodogram (never a raw FFT bin).
+- `psd_peak_hz`: the spectral peak of a Lomb-Scargle periodogram on a fine grid, refined by a
+  parabola through the log-power of the three points around it (never a raw FFT bin).
 - `sine_fit`: least-squares sine (frequency, zero-to-peak amplitude, phase, offset), started at
   the interpolated PSD peak; tolerates gaps and uneven sampling.
 - `damped_fit`: a free decay A exp(-zeta w_n t) cos(w_d t + phi) + c fitted by least squares: the
@@ -53,21 +53,26 @@ def _uniform(t: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, float]:
 
 
 def psd_peak_hz(t: np.ndarray, y: np.ndarray, f_min_hz: float = 0.0, f_max_hz: float | None = None,
-                pad: int = 8) -> float:
+                oversample: int = 10) -> float:
+    """Peak of the Lomb-Scargle periodogram (exact for uneven sampling and gaps, where filling a
+    gap would add a spurious low-frequency box), on a grid `oversample` times finer than 1 / T,
+    refined by a parabola through the log-power of the three grid points around the maximum."""
+    from scipy.signal import lombscargle
+
     t, y = _clean(t, y)
-    yu, dt = _uniform(t, y)
-    yu = (yu - yu.mean()) * np.hanning(len(yu))
-    n = pad * len(yu)
-    p = np.abs(np.fft.rfft(yu, n)) ** 2
-    f = np.fft.rfftfreq(n, dt)
-    band = (f > max(f_min_hz, 0.5 / (len(yu) * dt))) & (f <= (f_max_hz or f[-1]))
-    idx = np.flatnonzero(band)
-    k = int(idx[np.argmax(p[idx])])
+    span = float(t[-1] - t[0])
+    dt = float(np.median(np.diff(t)))
+    lo = max(f_min_hz, 0.5 / span)
+    hi = min(f_max_hz or 0.5 / dt, 0.5 / dt)
+    df = 1.0 / (oversample * span)
+    f = np.arange(lo, hi + df, df)
+    p = lombscargle(t - t[0], y - y.mean(), 2 * np.pi * f)
+    k = int(np.argmax(p))
     if 0 < k < len(p) - 1:
         a, b, c = np.log(p[k - 1:k + 2] + 1e-300)
         den = a - 2 * b + c
         delta = 0.5 * (a - c) / den if den != 0 else 0.0
-        return float(f[k] + delta * (f[1] - f[0]))
+        return float(f[k] + delta * df)
     return float(f[k])
 
 
@@ -135,10 +140,10 @@ def morlet_free_decay(t: np.ndarray, y: np.ndarray, f0_hz: float | None = None,
     lo, hi = int(trim_frac * n), int((1 - trim_frac) * n)  # the transform's ends are edge-affected
     tt = np.arange(n) * dt
     amp = np.abs(ridge[lo:hi])
-    keep = amp > 0.05 * amp.max()
+    keep = amp > 0.1 * amp.max()  # where the decay still stands above the noise
     slope_a = np.polyfit(tt[lo:hi][keep], np.log(amp[keep]), 1)[0]
     phase = np.unwrap(np.angle(ridge[lo:hi]))
-    wd = abs(np.polyfit(tt[lo:hi], phase, 1)[0])
+    wd = abs(np.polyfit(tt[lo:hi][keep], phase[keep], 1)[0])
     s = -slope_a  # zeta * w_n
     zeta = s / math.sqrt(wd * wd + s * s)
     return DecayFit(float(wd / (2 * np.pi)), float(zeta), float(amp.max()), float("nan"))
