@@ -72,6 +72,7 @@ class Rig:
         self.downlink = Downlink(self.link.encoder(191), DownlinkConfig(summary_hz=2.0, window_s=4.0), NAMES)
         self.link.add_ticker(self._tick, 10.0)
         self.stop = threading.Event()
+        self.send_event = threading.Event()  # set once the ground hears us: the autopilot forwards to heard links only
         self.feeder = threading.Thread(target=self._feed, daemon=True)
         self.feeder.start()
 
@@ -104,7 +105,7 @@ class Rig:
                         t_mono_ns=time.monotonic_ns(), camera_fps=30.0, frames=k, drops=3, latency_ms=12.5,
                         link_state=self.link.status().state, sync_uncertainty_ns=SYNC_NS,
                         storage_free_bytes=FREE_BYTES, recording=st.recording, targets_locked=2, targets_total=3))
-                if t > 1.0 and not sent_event:
+                if self.send_event.is_set() and not sent_event:
                     sent_event = self.downlink.event(Event(time.monotonic_ns(), SEV_WARNING, "track", "deck2 coasting"))
             k += 1
             time.sleep(1 / 30)
@@ -152,6 +153,8 @@ def wait_for(fn, timeout_s: float, what: str, show=None):
 def rig(tmp_path_factory):
     r = Rig(tmp_path_factory.mktemp("ground_web_logs"))
     try:
+        wait_for(lambda: get_json(r.url + "api/state")["summaries"] >= 1, 15, "a first summary")
+        r.send_event.set()
         # a full 4 s statistics window of every target, health and the event: 10 summaries at 2 Hz
         wait_for(lambda: (s := get_json(r.url + "api/state"))["summaries"] >= 10 and s["events"]
                  and s["camera"] and s["summary"]["health"], 20, "10 summaries, an event and the camera",
@@ -405,3 +408,25 @@ def test_event_hub_drops_a_client_that_does_not_keep_up():
         CLIENT_QUEUE - 2, CLIENT_QUEUE - 1, CLIENT_QUEUE]
     gone = hub.subscribe(after_id=hub.last_id - REPLAY - 5)  # missed more than is kept
     assert b"event: resync" in gone.q.get_nowait()
+
+
+def test_web_option_errors_and_record_without_a_camera():
+    bad = subprocess.run([sys.executable, "-m", "aerodisp", "ground", "--web", "localhost"], capture_output=True,
+                         text=True, timeout=30)
+    assert bad.returncode == 2 and "--web 'localhost': expected HOST:PORT" in bad.stderr
+    assert len(bad.stderr.strip().splitlines()) == 1
+    # nothing on the MAVLink side yet: the page loads, recording cannot be asked of anyone
+    p = subprocess.Popen([sys.executable, "-m", "aerodisp", "ground", "--connect", "udpin:127.0.0.1:0", "--web",
+                          "127.0.0.1:0", "--duration", "20"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        p.stdout.readline()
+        url = p.stdout.readline().split(" at ", 1)[1].strip()
+        with urllib.request.urlopen(url, timeout=5) as r:
+            assert r.status == 200 and b"Start recording" in r.read()
+        status, r = post(url + "api/record", b'{"action": "start"}')
+        assert status == 503 and r["result"] == "NO_CAMERA", r
+        st = get_json(url + "api/state")
+        assert st["summary"] is None and st["ground_link"]["state"] == "waiting" and st["camera"] is None
+    finally:
+        p.terminate()
+        p.wait(5)

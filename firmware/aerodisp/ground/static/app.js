@@ -153,6 +153,8 @@ function renderRecording() {
 }
 
 function renderSummary(s) {
+  // it was received just now: re-anchor the page's clock to the ground's (no drift, no skew)
+  view.clockOffsetS = s.t_rx_s - performance.now() / 1000;
   view.lastSummaryS = s.t_rx_s;
   renderHealth(s.health);
   if (s.health) view.healthRec = { recording: s.health.recording, t_s: s.t_rx_s };
