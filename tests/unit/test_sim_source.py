@@ -4,6 +4,7 @@ and the targets file it offers."""
 from __future__ import annotations
 
 import itertools
+import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -78,10 +79,18 @@ def test_realtime_paces_to_the_clock_and_drops_when_behind():
     for f in src.frames():
         assert now_ns() >= f.t_mono_ns  # never delivered before it was captured
     assert src.stats["frames"] + src.stats["dropped"] == 12
-    late = SimSource(sc, realtime=True, duration_s=1.5)
-    late.epoch_ns = now_ns() - 10**9  # the consumer starts 1 s (30 frames) behind the camera
-    got = [f.seq for f in late.frames()]
-    assert late.stats["dropped"] >= 25 and got[0] >= 25 and len(got) >= 10
+    late = SimSource(sc, realtime=True, duration_s=2.0)
+    late.epoch_ns = now_ns() - 10**9  # the camera started 1 s (30 frames) before the consumer
+    got = []
+    for f in late.frames():
+        got.append(f.seq)
+        if len(got) == 3:
+            time.sleep(0.3)  # the consumer stalls for 9 frame periods: the camera drops what it cannot queue
+    st = late.stats
+    assert 29 <= got[0] <= 32 and st["before_start"] == got[0]
+    stall_gap = got[3] - got[2] - 1
+    assert 6 <= stall_gap <= st["dropped"] <= stall_gap + 3  # (+ a few if this shared machine stalls us)
+    assert st["dropped"] == 60 - st["before_start"] - st["frames"]
 
 
 def test_close_ends_an_endless_run():

@@ -5,7 +5,8 @@ epoch_ns + t_k on the host monotonic clock, the same epoch the simulated autopil
 both see one trajectory. realtime=True paces frames to the wall clock (sleeping; if the consumer
 falls more than two frames behind, frames are dropped as a device queue would); realtime=False
 renders as fast as it can with the same synthetic timestamps. Sequence numbers count captures, so
-dropped frames leave gaps, as depthai's do.
+dropped frames leave gaps, as depthai's do; a real-time stream started after its epoch begins at the
+next capture (stats["before_start"] frames were never offered, and are not drops).
 """
 
 from __future__ import annotations
@@ -68,7 +69,13 @@ class SimSource:
     def frames(self) -> Iterator[Frame]:
         period_ns = NS_PER_S / self.fps
         n = self.n_frames
-        for k in itertools.count() if n is None else range(n):
+        k0 = 0
+        if self.realtime:
+            # The camera has been running since the epoch: frames captured before anyone listened are
+            # not drops, the stream starts at the next capture.
+            k0 = max(0, int(np.ceil((now_ns() - self.epoch_ns) / period_ns)))
+            self._stats["before_start"] = k0
+        for k in itertools.count(k0) if n is None else range(k0, n):
             if self._closed:
                 return
             t_s = self.capture_time_s(k)
