@@ -78,7 +78,8 @@ def test_realtime_paces_to_the_clock_and_drops_when_behind():
     src = SimSource(sc, realtime=True, duration_s=0.4)  # epoch = now
     for f in src.frames():
         assert now_ns() >= f.t_mono_ns  # never delivered before it was captured
-    assert src.stats["frames"] + src.stats["dropped"] == 12
+    assert src.stats["frames"] + src.stats["dropped"] + src.stats["before_start"] == 12
+    assert src.stats["before_start"] == 0
     late = SimSource(sc, realtime=True, duration_s=2.0)
     late.epoch_ns = now_ns() - 10**9  # the camera started 1 s (30 frames) before the consumer
     got = []
@@ -87,7 +88,7 @@ def test_realtime_paces_to_the_clock_and_drops_when_behind():
         if len(got) == 3:
             time.sleep(0.3)  # the consumer stalls for 9 frame periods: the camera drops what it cannot queue
     st = late.stats
-    assert 29 <= got[0] <= 32 and st["before_start"] == got[0]
+    assert 27 <= got[0] <= 31 and st["before_start"] == got[0]
     stall_gap = got[3] - got[2] - 1
     assert 6 <= stall_gap <= st["dropped"] <= stall_gap + 3  # (+ a few if this shared machine stalls us)
     assert st["dropped"] == 60 - st["before_start"] - st["frames"]

@@ -72,8 +72,8 @@ class SimSource:
         k0 = 0
         if self.realtime:
             # The camera has been running since the epoch: frames captured before anyone listened are
-            # not drops, the stream starts at the next capture.
-            k0 = max(0, int(np.ceil((now_ns() - self.epoch_ns) / period_ns)))
+            # not drops; the stream starts at the oldest capture still queued (two periods, as below).
+            k0 = max(0, int(np.ceil((now_ns() - self.epoch_ns - 2 * period_ns) / period_ns)))
             self._stats["before_start"] = k0
         for k in itertools.count(k0) if n is None else range(k0, n):
             if self._closed:
