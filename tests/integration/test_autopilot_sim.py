@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+import random
 import socket
 import time
 
@@ -14,7 +15,7 @@ import pytest
 
 from aerodisp.mavlink import mavlink2
 from aerodisp.mavlink.streams import MavParser, send_set_message_interval
-from aerodisp.sim.autopilot import EARTH_RADIUS_M, SimAutopilot, SimAutopilotParams
+from aerodisp.sim.autopilot import EARTH_RADIUS_M, Outbox, SimAutopilot, SimAutopilotParams
 from aerodisp.timebase import now_ns
 
 
@@ -70,14 +71,31 @@ def test_jitter_delays_within_bound_and_order_kept(comp):
     msgs = comp.of("ATTITUDE_QUATERNION")
     assert len(msgs) > 150
     # each message was sampled at the host instant of its time_boot_ms: delay = receive - that,
-    # i.e. up to 1 ms to the loop pass (the boot millisecond is floored) + jitter + scheduling
+    # i.e. up to 1 ms to the loop pass (the boot millisecond is floored) + jitter + scheduling (which
+    # on a loaded machine has no upper bound: the bound itself is checked on the outbox below)
     delay_ms = np.array([(t - ap.mono_of_boot_ns(m.time_boot_ms * 1_000_000)) / 1e6 for t, m in msgs])
-    assert delay_ms.min() > 0.0 and np.percentile(delay_ms, 99) < 1.0 + 5.0 + 2.0
+    assert delay_ms.min() > 0.0 and np.median(delay_ms) < 1.0 + 5.0
     assert np.percentile(delay_ms, 90) - np.percentile(delay_ms, 10) > 3.0  # really spread over 0..5 ms
     seqs = [m.get_seq() for _, m in comp.rx]
     steps = [(b - a) % 256 for a, b in zip(seqs, seqs[1:], strict=False)]
     assert all(s == 1 for s in steps)  # nothing reordered (or lost) on the way
     print(f"jitter 5 ms: delays p10 {np.percentile(delay_ms, 10):.2f} ms, p90 {np.percentile(delay_ms, 90):.2f} ms")
+
+
+def test_outbox_delay_bounded_and_ordered():
+    """Each packet waits 0..jitter after it is queued, and never overtakes an earlier one."""
+    box = Outbox(5_000_000, random.Random(1))
+    queued, due = [], []
+    for k in range(3000):
+        queued.append(now_ns())
+        box.put(bytes([k % 256]))
+        due.append(box.q[-1][0])
+        if k % 50 == 0:
+            time.sleep(0.001)
+    delay_ms = (np.array(due) - np.array(queued)) / 1e6
+    assert delay_ms.min() >= 0.0 and delay_ms.max() <= 5.0 + 0.5
+    assert np.all(np.diff(due) >= 0)
+    assert delay_ms.max() > 4.0  # the whole range is used
 
 
 def test_messages_match_trajectory_truth_and_gps_time_flag(comp):
@@ -118,7 +136,8 @@ def test_scheduled_reboot_written_to_truth(comp, tmp_path):
         recs = [json.loads(x) for x in truth.read_text().splitlines()]
         assert [r["event"] for r in recs] == ["boot", "reboot"] and ap.reboots == 1
         t = now_ns()
-        assert 0 < ap.boot_ns(t) < 400_000_000
+        # rebooted at the first loop pass after 0.3 s (a busy machine may delay that pass)
+        assert 300_000_000 <= recs[-1]["boot_mono_ns"] - ap.start_ns < 400_000_000
         assert ap.boot_ns(t) == int((t - recs[-1]["boot_mono_ns"]) * (1 + recs[-1]["drift_ppm"] * 1e-6))
     finally:
         ap.stop()

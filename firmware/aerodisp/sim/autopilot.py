@@ -68,7 +68,7 @@ class SimAutopilotParams:
     message_interval: bool = True  # False: answer SET_MESSAGE_INTERVAL with UNSUPPORTED (old firmware)
 
 
-class _Outbox:
+class Outbox:
     """Packets of one link, each delayed by 0..jitter, never reordered."""
 
     def __init__(self, jitter_ns: int, rnd: random.Random):
@@ -89,7 +89,7 @@ class _Outbox:
 
 
 class _QueueFile:
-    def __init__(self, box: _Outbox):
+    def __init__(self, box: Outbox):
         self.box = box
 
     def write(self, buf) -> None:
@@ -101,7 +101,7 @@ class SimLink:
         self.name = name
         self.t = transport
         self.parser = MavParser()
-        self.box = _Outbox(int(ap.p.jitter_ms * 1e6), ap.rnd)
+        self.box = Outbox(int(ap.p.jitter_ms * 1e6), ap.rnd)
         self.mav = mavlink2.MAVLink(_QueueFile(self.box), ap.p.system_id, ap.p.component_id)
         self.intervals: dict[int, list[int]] = {}  # msg id -> [interval_ns, next_due_ns]
         self.routes: set[tuple[int, int]] = set()
