@@ -5,7 +5,7 @@ Each kill hits a real process (the synthetic 60 Hz workload in aerodisp.logbook.
 mcap's own NonSeekingReader, the last measurement on disk must be at most 1.5 s older than the
 kill, and the project's scanner must recover exactly what mcap reads. The next start repairs the
 killed segment into an indexed file that make_reader (seeking, via the index) reads completely,
-and keeps the original as *.mcap.partial. Four lanes run in parallel to keep the wall time short.
+and keeps the original as *.mcap.partial. Lanes run in parallel to keep the wall time short.
 """
 
 from __future__ import annotations
@@ -98,10 +98,10 @@ def _lane(cmd_for, wait_ready, log_dir: Path, kills: int, seed: int, out: list, 
         errors.append(e)
 
 
-def _run_lanes(tmp_path: Path, cmd_for, wait_ready) -> list[dict]:
+def _run_lanes(tmp_path: Path, cmd_for, wait_ready, lanes: int = LANES) -> list[dict]:
     out: list[dict] = []
     errors: list[BaseException] = []
-    per_lane = [KILLS // LANES + (1 if i < KILLS % LANES else 0) for i in range(LANES)]
+    per_lane = [KILLS // lanes + (1 if i < KILLS % lanes else 0) for i in range(lanes)]
     threads = [threading.Thread(target=_lane, args=(cmd_for, wait_ready, tmp_path / f"lane{i}", n, 1000 + i, out, errors))
                for i, n in enumerate(per_lane)]
     for t in threads:
@@ -184,5 +184,9 @@ def test_sigkill_aerodisp_run_20_times(tmp_path):
     why = _run_available()
     if why:
         pytest.skip(why)
-    res = _run_lanes(tmp_path, _run_cmd_factory(tmp_path), _wait_measurement_on_disk)
-    assert max(r["loss_s"] for r in res) <= MAX_LOSS_S
+    # three lanes, not four: each `aerodisp run` renders and measures 60 fps; four of them on two shared
+    # cores starve the processes themselves and the delay from capture to disk grows past the bound
+    res = _run_lanes(tmp_path, _run_cmd_factory(tmp_path), _wait_measurement_on_disk, lanes=3)
+    worst = max(r["loss_s"] for r in res)
+    print(f"\n20 kills of aerodisp run: worst loss {worst:.3f} s, mean {sum(r['loss_s'] for r in res) / len(res):.3f} s")
+    assert worst <= MAX_LOSS_S
