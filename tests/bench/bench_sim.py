@@ -1,8 +1,9 @@
 """Renderer speed: frames per second of the simulated camera (RGB + aligned depth + truth) on one
 core, per resolution, through SimSource with realtime=False (what `make run` and `sim record` use).
 
-    sim_fps            {"640x480": .., "1280x720": .., "1280x800": ..}
-    sim_ms_per_frame   median per-frame cost, same keys
+    sim_fps            {"640x480": .., "1280x720": .., "1280x800": ..}: 1 / median CPU time per frame
+    sim_ms_per_frame   median CPU time per frame (one thread), same keys
+    sim_fps_wall       frames per wall-clock second in the same run (lower when the machine is shared)
     sim_bench_setup    which scenario / camera made each figure
 """
 
@@ -23,7 +24,8 @@ CASES = {
 }
 
 
-def _bench_one(scenario: str, camera: str | None, n_frames: int) -> tuple[float, float]:
+def _bench_one(scenario: str, camera: str | None, n_frames: int) -> tuple[float, float, float]:
+    """(fps from the median CPU time per frame, that median in ms, wall-clock fps)."""
     from aerodisp.capture.sim import SimSource
     from aerodisp.sim.scenario import load_scenario
 
@@ -32,29 +34,28 @@ def _bench_one(scenario: str, camera: str | None, n_frames: int) -> tuple[float,
     it = iter(src.frames())
     for _ in range(5):  # warm-up (first-touch of the texture and noise banks)
         next(it)
-    costs = []
+    cpu = []
     t0 = time.perf_counter()
-    last = t0
+    last = time.process_time()
     for _ in it:
-        now = time.perf_counter()
-        costs.append(now - last)
+        now = time.process_time()
+        cpu.append(now - last)
         last = now
-    total = last - t0
-    return len(costs) / total, float(np.median(costs)) * 1e3
-
-
+    wall = time.perf_counter() - t0
+    med = float(np.median(cpu))
+    return 1.0 / med, med * 1e3, len(cpu) / wall
 def run() -> dict:
     import cv2
 
     cv2.setNumThreads(1)
-    fps, ms, setup = {}, {}, {}
+    fps, ms, wall, setup = {}, {}, {}, {}
     for res, (scen, cam) in CASES.items():
         n = 180 if res == "640x480" else 90
-        # Best of 3 runs: the machine is shared, the figure is what one core can do.
-        f, m = max((_bench_one(scen, cam, n) for _ in range(3)), key=lambda fm: fm[0])
-        fps[res], ms[res] = round(f, 1), round(m, 2)
+        # CPU time per frame (one thread): what one core can do, even on this shared machine; best of 3.
+        f, m, w = max((_bench_one(scen, cam, n) for _ in range(3)), key=lambda r: r[0])
+        fps[res], ms[res], wall[res] = round(f, 1), round(m, 2), round(w, 1)
         setup[res] = f"{scen}" + (f" with {cam}" if cam else "")
-    return {"sim_fps": fps, "sim_ms_per_frame": ms, "sim_bench_setup": setup}
+    return {"sim_fps": fps, "sim_ms_per_frame": ms, "sim_fps_wall": wall, "sim_bench_setup": setup}
 
 
 if __name__ == "__main__":

@@ -132,6 +132,10 @@ class Renderer:
         b, a = np.polyfit(lvl, np.sqrt(rp.read_noise_dn**2 + rp.shot_noise_dn2_per_dn * lvl), 1) \
             if rp.shot_noise_dn2_per_dn > 0 else (0.0, rp.read_noise_dn)
         self.noise_a_dn, self.noise_b = float(a), float(b)
+        # The image is composed with levels + c, c = a / b, so that one pass adds all the noise:
+        # (I + c)(1 + b n) = I + c + (a + b I) n; the offset comes off in the final conversion.
+        self.noise_c = self.noise_a_dn / self.noise_b if self.noise_b > 0 else 0.0
+        self._offset4 = (self.noise_c,) * 3 + (0.0,)
         scale = self.noise_b if self.noise_b > 0 else self.noise_a_dn
         for n in self.noise_bank:
             n *= np.float32(scale)
@@ -196,8 +200,9 @@ class Renderer:
 
     def _make_objects(self) -> None:
         rp = self.sc.render
-        red = np.asarray(rp.red_bgr, np.float32) * self.illum_dn
-        white = np.full(3, rp.patch_reflectance * self.illum_dn, np.float32)
+        c = np.float32(self.noise_c)
+        red = np.asarray(rp.red_bgr, np.float32) * self.illum_dn + c
+        white = np.full(3, rp.patch_reflectance * self.illum_dn + c, np.float32)
         flat = np.eye(3)
         r_dot = self.sc.reference.dot_diameter_mm / 2.0
         self.dots = [(np.array([d.x_mm, d.y_mm, 0.0]), _Plane(flat, (r_dot, r_dot), r_dot, red, None))
@@ -211,7 +216,7 @@ class Renderer:
             roi = self._roi(oc.target)
             side = oc.size_mm or (max(roi.patch_size_mm) + 40.0)
             centre = np.asarray(roi.rest_mm) + np.array([0.0, 0.0, oc.height_mm])
-            bgr = np.full(3, oc.reflectance * self.illum_dn, np.float32)
+            bgr = np.full(3, oc.reflectance * self.illum_dn + self.noise_c, np.float32)
             self.occluders.append((oc, centre, _Plane(flat, (side / 2, side / 2), 0.0, None, bgr)))
 
     def _roi(self, name: str) -> RoiSpec:
@@ -278,7 +283,7 @@ class Renderer:
             self._depth_pose = (t_s + skew, r_d[0], c_d[0])
         else:
             self._depth_pose = (t_s, r_mid, c_mid)
-        img = self._deck(t_s).astype(np.float32)
+        img = self._deck(t_s)  # float32, levels + noise offset (see _expose)
         depth_true = self._deck_depth(*self._depth_pose[1:]) if (self.depth is not None and want_depth) else None
         invalid = np.zeros((self.h, self.w), bool) if depth_true is not None else None
         self._draw_dots(img, t_s)
@@ -318,6 +323,7 @@ class Renderer:
         m1, m2 = cv2.convertMaps(maps, None, cv2.CV_16SC2)  # fixed point (1/32 texel): remap twice as fast
         deck = cv2.remap(self.texture, m1, m2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
                          borderValue=tuple(float(v) for v in self.deck_bgr))
+        deck = cv2.add(deck, self._offset4, dtype=cv2.CV_32F)
         if (hh, wh) != (self.h, self.w):
             deck = cv2.resize(deck, (self.w, self.h), interpolation=cv2.INTER_LINEAR)
         return deck
@@ -486,19 +492,20 @@ class Renderer:
         invalid[v0:v1, u0:u1] |= (np.abs(a[0]) <= half[0]) & (np.abs(b[0]) <= half[1])
 
     def _expose(self, img: np.ndarray, t_s: float, g: np.random.Generator) -> np.ndarray:
+        """img holds levels + c (c = a / b): brightness, sensor noise and 8-bit conversion in 2-3 passes."""
+        c = self.noise_c
         gain = self.brightness_gain(t_s)
-        if gain != 1.0:
-            img *= np.float32(gain)
+        if gain != 1.0:  # gain (I + c) + c (1 - gain) = gain I + c
+            cv2.addWeighted(img, gain, img, 0.0, c * (1.0 - gain), dst=img)
         k = int(g.integers(len(self.noise_bank)))
         oy, ox = (int(v) for v in g.integers(0, _NOISE_MARGIN_PX + 1, 2))
         noise = self.noise_bank[k][oy:oy + self.h, ox:ox + self.w]  # pre-scaled by b (or a)
         if self.noise_b > 0:
-            cv2.scaleAdd(noise, self.noise_a_dn / self.noise_b, img, dst=img)
             cv2.accumulateProduct(noise, img, img)
         elif self.noise_a_dn > 0:
             cv2.add(img, noise, dst=img)
         # Saturates at 255 like the sensor (levels never come near 0 in these scenes, where abs() would act).
-        return cv2.convertScaleAbs(img)
+        return cv2.convertScaleAbs(img, beta=-c)
 
 
 def _apply_h(hs: np.ndarray, rx: np.ndarray, ry: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
