@@ -127,10 +127,11 @@ class Renderer:
         self.noise_bank = [g.standard_normal((self.h + _NOISE_MARGIN_PX, self.w + _NOISE_MARGIN_PX, 3),
                                              dtype=np.float32) for _ in range(_SENSOR_BANK)]
         # sigma(I) = sqrt(read^2 + shot * I), fitted by a + b I over the levels scenes use (20..255 DN,
-        # within 0.1 DN), so noise costs two in-place passes: img += a n, img += b n img.
+        # within 0.1 DN); a shot term below 2 % of the read noise is dropped (b = 0).
         lvl = np.arange(20.0, 256.0)
-        b, a = np.polyfit(lvl, np.sqrt(rp.read_noise_dn**2 + rp.shot_noise_dn2_per_dn * lvl), 1) \
-            if rp.shot_noise_dn2_per_dn > 0 else (0.0, rp.read_noise_dn)
+        b, a = np.polyfit(lvl, np.sqrt(rp.read_noise_dn**2 + rp.shot_noise_dn2_per_dn * lvl), 1)
+        if b * 255.0 < 0.02 * a:
+            b, a = 0.0, float(np.sqrt(rp.read_noise_dn**2 + rp.shot_noise_dn2_per_dn * 128.0))
         self.noise_a_dn, self.noise_b = float(a), float(b)
         # The image is composed with levels + c, c = a / b, so that one pass adds all the noise:
         # (I + c)(1 + b n) = I + c + (a + b I) n; the offset comes off in the final conversion.
