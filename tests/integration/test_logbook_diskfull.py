@@ -2,7 +2,9 @@
 not permitted): with a reserve, recording stops cleanly (file closed with its index) before the
 card is full; without one, the ENOSPC write error is caught, the file is cut back to its last
 synced chunk and sealed. Either way the ground is told (Event), storage() says not ok, a new
-segment is refused, and the producer (the measurement loop) keeps running, never blocked."""
+segment is refused, and the producer (the measurement loop) keeps running, never blocked.
+A failing card (EIO) is an ext4 on a loop device whose backing file sits on a full tmpfs: the card
+looks empty, but its writes fail when they reach the "flash", so fsync returns EIO."""
 
 from __future__ import annotations
 
@@ -39,6 +41,34 @@ def small_fs(tmp_path):
     yield make
     for m in mounts:
         subprocess.run(["umount", "-l", str(m)], capture_output=True, timeout=10)
+
+
+def _sh(*cmd: str) -> str:
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=30)
+    if r.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)}: {r.stderr.strip() or r.returncode}")
+    return r.stdout.strip()
+
+
+@pytest.fixture
+def failing_card(small_fs, tmp_path):
+    backing = small_fs(6)
+    img = backing / "card.img"
+    mnt = tmp_path / "card"
+    mnt.mkdir()
+    loop = None
+    try:
+        _sh("truncate", "-s", "64M", str(img))
+        _sh("mkfs.ext4", "-q", "-F", str(img))
+        loop = _sh("losetup", "-f", "--show", str(img))
+        _sh("mount", "-t", "ext4", loop, str(mnt))
+    except (RuntimeError, FileNotFoundError) as e:
+        if loop:
+            subprocess.run(["losetup", "-d", loop], capture_output=True, timeout=10)
+        pytest.skip(f"cannot build a failing loop-device card here: {e}")
+    yield mnt
+    subprocess.run(["umount", "-l", str(mnt)], capture_output=True, timeout=10)
+    subprocess.run(["losetup", "-d", loop], capture_output=True, timeout=10)
 
 
 def _record(fs: Path, reserve_mb: float) -> tuple[Recorder, list[messages.Event], int]:
@@ -128,3 +158,23 @@ def test_prune_oldest_only_when_configured(small_fs, prune):
     kept = [s.exists() for s in old]
     # pruning deletes only what it needs, oldest first; without prune_oldest nothing is deleted
     assert kept == ([False, True, True] if prune else [True, True, True]), kept  # 3 MB free + 3 freed >= 4
+
+
+def test_write_error_from_a_failing_card_is_caught_and_reported(failing_card):
+    """The loop driver answers EIO or ENOSPC (kernel-dependent) for writes its backing file cannot
+    take; either way statvfs still shows plenty of room, so only catching the error can save us."""
+    rec, events, n = _record(failing_card, reserve_mb=10.0)
+    try:
+        assert n >= 0.9 * FEED_S * 60  # measuring went on
+        st = rec.storage()
+        assert st.free_bytes > 30 * 1024 * 1024  # the card still claims to have room...
+        assert not st.ok and not st.recording, st  # ...but it failed, and we said so
+        code = "EIO" if "EIO" in st.reason else "ENOSPC"
+        assert st.reason.startswith(f"log write error {code}"), st.reason
+        crit = [e for e in events if e.severity <= messages.SEV_CRITICAL]
+        assert crit and code in crit[0].text and "measuring continues" in crit[0].text, events
+        ok, why = rec.start_segment("retry")  # the probe write fails as well: refused
+        assert not ok and code in why and "still failing" in why, why
+        assert rec.stats()["errors"] >= 1
+    finally:
+        rec.close()
