@@ -24,6 +24,7 @@ import pytest
 from test_camera_mavsdk import make_recorder
 
 from aerodisp.config import DownlinkConfig, MavlinkConfig
+from aerodisp.mavlink import mavutil
 from aerodisp.mavlink.camera import CameraComponent
 from aerodisp.mavlink.downlink import Downlink
 from aerodisp.mavlink.link import AutopilotLink
@@ -410,7 +411,7 @@ def test_event_hub_drops_a_client_that_does_not_keep_up():
     assert b"event: resync" in gone.q.get_nowait()
 
 
-def test_web_option_errors_and_record_without_a_camera():
+def test_web_option_errors_no_camera_and_non_finite_values():
     bad = subprocess.run([sys.executable, "-m", "aerodisp", "ground", "--web", "localhost"], capture_output=True,
                          text=True, timeout=30)
     assert bad.returncode == 2 and "--web 'localhost': expected HOST:PORT" in bad.stderr
@@ -418,8 +419,9 @@ def test_web_option_errors_and_record_without_a_camera():
     # nothing on the MAVLink side yet: the page loads, recording cannot be asked of anyone
     p = subprocess.Popen([sys.executable, "-m", "aerodisp", "ground", "--connect", "udpin:127.0.0.1:0", "--web",
                           "127.0.0.1:0", "--duration", "20"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    tx = None
     try:
-        p.stdout.readline()
+        udp_port = int(p.stdout.readline().rsplit("udp port", 1)[1].strip(" )\n"))
         url = p.stdout.readline().split(" at ", 1)[1].strip()
         with urllib.request.urlopen(url, timeout=5) as r:
             assert r.status == 200 and b"Start recording" in r.read()
@@ -427,6 +429,16 @@ def test_web_option_errors_and_record_without_a_camera():
         assert status == 503 and r["result"] == "NO_CAMERA", r
         st = get_json(url + "api/state")
         assert st["summary"] is None and st["ground_link"]["state"] == "waiting" and st["camera"] is None
+        # real MAVLink bytes with values JSON cannot carry: shown as null, the view goes on
+        tx = mavutil.mavlink_connection(f"udpout:127.0.0.1:{udp_port}", source_system=1, source_component=191)
+        tx.mav.named_value_float_send(0, b"ad_f_hz", float("nan"))
+        tx.mav.named_value_float_send(0, b"ad_rms_mm", float("inf"))
+        tx.mav.statustext_send(SEV_WARNING, b"after the NaN")
+        st = wait_for(lambda: (s := get_json(url + "api/state"))["events"] and s, 5, "the STATUSTEXT after the NaN")
+        assert st["values"]["ad_f_hz"]["value"] is None and st["values"]["ad_rms_mm"]["value"] is None
+        assert st["events"][-1]["text"] == "after the NaN" and st["view_errors"] == {}
     finally:
+        if tx is not None:
+            tx.close()
         p.terminate()
         p.wait(5)

@@ -15,11 +15,12 @@ Nothing a client sends can stop the receiver: bad requests get a 400 with a one-
 from __future__ import annotations
 
 import json
+import math
 import queue
 import sys
 import threading
 import time
-from collections import deque
+from collections import Counter, deque
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from importlib import resources
 from typing import Any, TextIO
@@ -64,6 +65,17 @@ def _s(t_ns: int) -> float:
     return round(t_ns / NS_PER_S, 3)
 
 
+def _finite(obj: Any) -> Any:
+    """JSON-safe: NaN and infinities (a NAMED_VALUE_FLOAT may carry them) become null."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_finite(v) for v in obj]
+    return obj
+
+
 # ---------------------------------------------------------------------------------------------- state
 class GroundState:
     """What the page shows, built from decoded items; every method is thread-safe."""
@@ -98,9 +110,9 @@ class GroundState:
                 return None
             if (msg.get_srcSystem(), msg.get_srcComponent()) != self._camera:
                 return None
-            self._capture = {"t_s": _s(t_ns), "recording": int(msg.video_status) == 1,
-                             "recording_time_s": int(msg.recording_time_ms) / 1000.0,
-                             "available_mib": float(msg.available_capacity)}
+            self._capture = _finite({"t_s": _s(t_ns), "recording": int(msg.video_status) == 1,
+                                     "recording_time_s": int(msg.recording_time_ms) / 1000.0,
+                                     "available_mib": float(msg.available_capacity)})
             self._t_capture_ns = t_ns
             return dict(self._capture)
 
@@ -110,11 +122,11 @@ class GroundState:
             if isinstance(item, Summary):
                 return "summary", self._apply_summary(item, t_ns)
             if isinstance(item, Event):
-                ev = {"t_s": _s(t_ns), "severity": item.severity, "source": item.source, "text": item.text}
+                ev = {"t_s": _s(t_ns), "severity": int(item.severity), "source": item.source, "text": item.text}
                 self._events.append(ev)
                 return "event", ev
             if isinstance(item, NamedValue):
-                v = {"t_s": _s(t_ns), "source": item.source, "name": item.name, "value": item.value}
+                v = _finite({"t_s": _s(t_ns), "source": item.source, "name": item.name, "value": item.value})
                 self._values[item.name] = v
                 return "value", v
             if isinstance(item, CameraSeen):
@@ -124,7 +136,7 @@ class GroundState:
         return None
 
     def _apply_summary(self, s: Summary, t_ns: int) -> dict[str, Any]:
-        d = to_dict(s)
+        d = _finite(to_dict(s))
         d["t_rx_s"] = _s(t_ns)
         t_s = t_ns / NS_PER_S
         for t in s.targets:
@@ -461,6 +473,7 @@ class WebView:
         self.httpd: ThreadingHTTPServer | None = None
         self._http_thread: threading.Thread | None = None
         self._stop = threading.Event()
+        self.errors: Counter[str] = Counter()  # messages the view failed on (never expected)
 
     # --------------------------------------------------------------- HTTP side
     def start_http(self, host: str, port: int) -> str:
@@ -476,7 +489,8 @@ class WebView:
     def snapshot(self) -> dict[str, Any]:
         with self._pub_lock:
             extra = {"event_id": self.hub.last_id, "sse_clients": self.hub.count(), "sse_dropped": self.hub.dropped,
-                     "decode_errors": dict(self.decoder.errors), "summaries": self.decoder.summaries}
+                     "decode_errors": dict(self.decoder.errors), "view_errors": dict(self.errors),
+                     "summaries": self.decoder.summaries}
             return self.state.snapshot(now_ns(), extra)
 
     def record(self, action: str) -> dict[str, Any]:
@@ -541,7 +555,12 @@ class WebView:
             msg = self.conn.recv_match(blocking=True, timeout=0.2)
             if msg is None:
                 continue
-            for item in self.handle(msg, now_ns()):
+            try:
+                items = self.handle(msg, now_ns())
+            except Exception as e:  # a message we mishandle must not end the operator's view
+                self.errors[f"{msg.get_type()}: {type(e).__name__}: {e}"] += 1
+                continue
+            for item in items:
                 if self.out is not None:
                     print(format_item(item), file=self.out, flush=True)
 
