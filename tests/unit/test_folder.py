@@ -188,3 +188,18 @@ def _edit_rig(d: Path, fn) -> None:
     rig = json.loads((d / "rig.json").read_text())
     fn(rig)
     (d / "rig.json").write_text(json.dumps(rig))
+
+
+def test_record_refuses_to_overwrite_a_recording_unless_forced(recorded, tmp_path, capsys):
+    d = _copy(recorded, tmp_path)
+    before = (d / "rgb.txt").read_text()
+    assert main(["sim", "record", str(d), "--scenario", str(SCEN), "--duration", "0.2"]) == 2
+    assert "already holds a recording" in capsys.readouterr().err
+    assert (d / "rgb.txt").read_text() == before  # nothing lost
+    assert main(["sim", "record", str(d), "--scenario", str(SCEN), "--duration", "0.2", "--force"]) == 0
+    src = FolderSource(d)
+    assert len(src) == 6 and len(list((d / "rgb").glob("*.png"))) == 6
+    assert src.stats["frames"] == 0 and len(list(src.frames())) == 6
+    list(src.frames())
+    assert src.stats["frames"] == 6  # each pass counts itself
+

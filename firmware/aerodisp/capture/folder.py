@@ -67,8 +67,14 @@ class FolderWriter:
     (OpenCV releases the GIL), the index files are written in frame order by the caller's thread."""
 
     def __init__(self, path: str | Path, camera: CameraModel, depth_unit_mm: float = DEFAULT_DEPTH_UNIT_MM,
-                 targets_toml: str | None = None):
+                 targets_toml: str | None = None, overwrite: bool = False):
         self.root = Path(path)
+        if (self.root / "rgb.txt").exists() and not overwrite:
+            raise FolderError(f"{self.root}: already holds a recording (rgb.txt); choose another folder")
+        if overwrite:
+            for sub in ("rgb", "depth"):
+                for old in (self.root / sub).glob("*.png") if (self.root / sub).is_dir() else ():
+                    old.unlink()
         (self.root / "rgb").mkdir(parents=True, exist_ok=True)
         (self.root / "depth").mkdir(exist_ok=True)
         self.depth_unit_mm = float(depth_unit_mm)
@@ -78,8 +84,10 @@ class FolderWriter:
         (self.root / "rig.json").write_text(json.dumps(rig, indent=2) + "\n")
         if targets_toml is not None:
             (self.root / "targets.toml").write_text(targets_toml)
-        self._rgb_txt = (self.root / "rgb.txt").open("w")
-        self._depth_txt = (self.root / "depth.txt").open("w")
+        # Line-buffered: a killed recording leaves valid index files (a line whose PNG was still being
+        # encoded reads back as one unreadable frame).
+        self._rgb_txt = (self.root / "rgb.txt").open("w", buffering=1)
+        self._depth_txt = (self.root / "depth.txt").open("w", buffering=1)
         for f, what in ((self._rgb_txt, "color"), (self._depth_txt, "depth")):
             f.write(f"# {what} images\n# timestamp filename\n")
         self._truth = None
@@ -122,9 +130,9 @@ class FolderWriter:
 
     def _write_truth(self, ts: str, truth) -> None:
         if self._truth is None:
-            self._truth = (self.root / "truth.csv").open("w")
+            self._truth = (self.root / "truth.csv").open("w", buffering=1)
             self._truth.write("t_s,target,x_mm,y_mm,z_mm\n")
-            self._cams = (self.root / "camera.csv").open("w")
+            self._cams = (self.root / "camera.csv").open("w", buffering=1)
             self._cams.write("t_s,x_mm,y_mm,z_mm,qw,qx,qy,qz\n")
         for tg in truth.targets:
             self._truth.write(f"{ts},{tg.name},{tg.x_mm:.6f},{tg.y_mm:.6f},{tg.z_mm:.6f}\n")
@@ -281,7 +289,10 @@ class FolderSource:
         self.unreadable_files.append(rel)
 
     def frames(self) -> Iterator[Frame]:
+        """One pass over the folder; stats and unreadable_files count this pass."""
         w, h = self.camera.width, self.camera.height
+        self._stats = dict.fromkeys(self._stats, 0)
+        self.unreadable_files = []
         for seq, ((t_ns, ts, rel, _line), j) in enumerate(zip(self.rgb_index, self.pairs, strict=True)):
             if self._closed:
                 return

@@ -1,6 +1,6 @@
 """`aerodisp sim ...`: the simulated rig from the command line.
 
-    aerodisp sim record DIR --scenario FILE [--seed N] [--duration S] [--camera PROFILE] [--epoch-s T]
+    aerodisp sim record DIR --scenario FILE [--seed N] [--duration S] [--camera PROFILE] [--epoch-s T] [--force]
     aerodisp sim render-one OUT.png --scenario FILE [--t S] [--depth-out D.png] [--seed N] [--camera PROFILE]
     aerodisp sim info --scenario FILE [--camera PROFILE]
     aerodisp sim autopilot ...      (sim/autopilot_cli.py, when present)
@@ -30,6 +30,7 @@ def register(subparsers) -> None:
     r.add_argument("--duration", type=float, help="seconds to record (default: the scenario's duration_s)")
     r.add_argument("--epoch-s", type=float, default=DEFAULT_EPOCH_S,
                    help=f"monotonic time of the trajectory's t=0 in s (default {DEFAULT_EPOCH_S})")
+    r.add_argument("--force", action="store_true", help="overwrite a recording already in DIR")
     r.set_defaults(func=_record)
 
     o = sim_sub.add_parser("render-one", help="render one frame to a PNG (and its depth to a 16-bit PNG)")
@@ -75,7 +76,7 @@ def _record(args) -> int:
     src = SimSource(sc, seed=args.seed, realtime=False, epoch_ns=int(round(args.epoch_s * 1e9)),
                     duration_s=args.duration)
     t0 = time.monotonic()
-    with FolderWriter(args.dir, src.camera, targets_toml=src.targets_toml_text()) as w:
+    with FolderWriter(args.dir, src.camera, targets_toml=src.targets_toml_text(), overwrite=args.force) as w:
         for frame in src.frames():
             w.write(frame)
     dt = time.monotonic() - t0
