@@ -291,3 +291,23 @@ def test_depth_is_of_its_own_instant_when_skewed_from_rgb():
     assert drift.depth_skew_s(60.0) == pytest.approx(1799 * period - 60.0, abs=1e-9)  # -8.3 ms: the nearest frame
     skews = np.array([drift.depth_skew_s(k / 30.0) for k in range(3000)])
     assert np.abs(skews).max() <= period / 2 + 1e-12
+
+
+def test_lens_blur_adds_its_variance_and_keeps_the_centroid():
+    g = np.random.default_rng(0)
+    sharp_r = make(render={"psf_sigma_px": 0.0})
+    soft_r = make(render={"psf_sigma_px": 1.0})
+    sharp, soft = sharp_r.render(0.0, g), soft_r.render(0.0, g)
+    c = true_px(sharp_r, sharp)
+
+    def moments(out):
+        u0, v0 = int(c[0]) - 22, int(c[1]) - 22
+        win = out.rgb[v0:v0 + 45, u0:u0 + 45].astype(float)
+        w = np.clip(win[..., 2] - np.maximum(win[..., 0], win[..., 1]), 0, None)
+        vv, uu = np.mgrid[v0:v0 + 45, u0:u0 + 45]
+        mu = (w * uu).sum() / w.sum()
+        return mu, (w * (uu - mu) ** 2).sum() / w.sum()
+
+    (m0, var0), (m1, var1) = moments(sharp), moments(soft)
+    assert var1 - var0 == pytest.approx(1.0, rel=0.1)  # a Gaussian PSF adds sigma^2 per axis
+    assert abs(m1 - m0) < 0.01

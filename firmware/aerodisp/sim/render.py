@@ -105,6 +105,7 @@ class Renderer:
         n_blur = rp.blur_samples if self.exposure_s > 0.0 else 1
         self.blur_offsets_s = self.exposure_s * ((np.arange(n_blur) + 0.5) / n_blur - 0.5)
         self.illum_dn = 255.0 * rp.illumination
+        self.psf_sigma_px = rp.psf_sigma_px
         uu, vv = np.meshgrid(np.arange(self.w, dtype=np.float64), np.arange(self.h, dtype=np.float64))
         rays = self.cam.normalize(np.column_stack([uu.ravel(), vv.ravel()])).astype(np.float32)
         self.rays = rays.reshape(self.h, self.w, 2)
@@ -388,6 +389,7 @@ class Renderer:
         cov = np.clip(0.5 - (r_mm - radius) / grad, 0.0, 1.0).mean(axis=1).astype(np.float32)
         for i, (u, v) in enumerate(zip(u0, v0, strict=True)):
             view = img[v:v + size, u:u + size]
+            cov[i] = self._psf(cov[i])
             view += cov[i][..., None] * (plane.disc_bgr - view)
 
     def _draw(self, img, depth_true, invalid, t_s, pos_fn, plane: _Plane, shadows: bool = False) -> None:
@@ -437,7 +439,7 @@ class Renderer:
             ga = np.maximum(np.hypot(gax, gay), 1e-6)
             gb = np.maximum(np.hypot(gbx, gby), 1e-6)
             d = np.maximum((np.abs(a) - np.float32(hx)) / ga, (np.abs(b) - np.float32(hy)) / gb)
-            cov = np.clip(0.5 - d, 0.0, 1.0).mean(axis=0)
+            cov = self._psf(np.clip(0.5 - d, 0.0, 1.0).mean(axis=0))
             view += cov[..., None] * (plane.rect_bgr - view)
         if plane.disc_radius_mm > 0:
             # Only the disc's own sub-window needs the rim test.
@@ -452,7 +454,7 @@ class Renderer:
                 gr = np.maximum(np.hypot(am * gax[sv, su] + bm * gbx[sv, su], am * gay[sv, su] + bm * gby[sv, su]) / rm,
                                 1e-6)
                 d = (np.hypot(a[:, sv, su], b[:, sv, su]) - np.float32(rd)) / gr
-                cov = np.clip(0.5 - d, 0.0, 1.0).mean(axis=0)
+                cov = self._psf(np.clip(0.5 - d, 0.0, 1.0).mean(axis=0))
                 sub = view[sv, su]
                 sub += cov[..., None] * (plane.disc_bgr - sub)
         if depth_true is not None and plane.rect_bgr is not None:
@@ -477,6 +479,13 @@ class Renderer:
                     shifted[:, :-s_px] = near[:, s_px:]
                     invalid[v0:v1, u0:u1] |= shifted & ~near
             np.minimum(dz, z_obj, out=dz)
+
+    def _psf(self, cov: np.ndarray) -> np.ndarray:
+        """The lens blur, applied to an object's coverage (same as blurring its two-colour image; a
+        convolution leaves the centroid where it was). Windows end beyond the object, so zero borders."""
+        if self.psf_sigma_px <= 0:
+            return cov
+        return cv2.GaussianBlur(cov, (0, 0), self.psf_sigma_px, borderType=cv2.BORDER_CONSTANT)
 
     def _hole(self, invalid, hole, targets_mm, r, c) -> None:
         i = [x.name for x in self.sc.rois].index(hole.target)

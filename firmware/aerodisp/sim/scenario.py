@@ -106,6 +106,7 @@ class RenderParams:
     motion_blur: bool = True
     exposure_s: float = field(default=0.0, metadata=rng(0.0, 0.5))  # 0: the camera profile's
     blur_samples: int = field(default=3, metadata=rng(1, 32))
+    psf_sigma_px: float = field(default=0.5, metadata=rng(0.0, 5.0))  # lens + demosaic blur of the objects
     rolling_shutter: bool = False  # uses the camera profile's readout_s
     jitter_ms: float = field(default=0.2, metadata=rng(0.0, 20.0))  # capture instant jitter, 1 sigma
     drop_prob: float = field(default=0.0, metadata=rng(0.0, 0.9))
