@@ -370,16 +370,23 @@ def _sse(rig, path: str, headers: dict | None = None):
 
 def test_sse_pushes_summaries_renews_and_replays_what_was_missed(rig):
     base = get_json(rig.url + "api/state")["sse_clients"]
-    c, resp = _sse(rig, "/api/events")
-    items = _read_sse(resp, lambda it: any(k == "summary" for _i, k, _d in it))
+    has_summary = lambda it: any(k == "summary" for _i, k, _d in it)  # noqa: E731
+    items: list = []
+    t_end = time.monotonic() + 5
+    while not has_summary(items) and time.monotonic() < t_end:  # streams last 0.5 s: reconnect as EventSource does
+        c, resp = _sse(rig, "/api/events", {"Last-Event-ID": str(items[-1][0])} if items else None)
+        items += _read_sse(resp, has_summary)
+        c.close()
     summary = next(d for _i, k, d in items if k == "summary")
     assert [t["name"] for t in summary["targets"]] == NAMES
     assert _target(summary, "deck1")["latest_mm"][2] == pytest.approx(200.0, abs=0.005)
+    c, resp = _sse(rig, "/api/events", {"Last-Event-ID": str(items[-1][0])})
+    t0 = time.monotonic()
     rest = _read_sse(resp, lambda it: False, timeout_s=3.0)  # --sse-renew-s 0.5: the server ends it
-    assert not resp.fp.readline(), "stream not ended by the server after 0.5 s"
+    assert not resp.fp.readline() and time.monotonic() - t0 < 1.5, "stream not ended by the server after 0.5 s"
     c.close()
-    ids = [i for i, _k, _d in items + rest]
-    assert ids == sorted(ids) and len(set(ids)) == len(ids)
+    ids = [i for i, _k, _d in items + rest]  # across reconnections: nothing lost, nothing twice
+    assert ids == list(range(ids[0], ids[0] + len(ids))), ids
     # EventSource reconnects with the last id it saw: the server replays exactly what came after
     time.sleep(1.2)
     last = ids[-1]
