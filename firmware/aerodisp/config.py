@@ -158,7 +158,7 @@ class MeasureConfig:
     hue_red_max_deg: float = field(default=12.0, metadata=rng(1.0, 40.0))
     sat_min: int = field(default=90, metadata=rng(0, 255))
     val_min: int = field(default=50, metadata=rng(0, 255))
-    depth_patch_mm: float = field(default=40.0, metadata=rng(2.0, 100.0))
+    depth_patch_mm: float = field(default=50.0, metadata=rng(2.0, 100.0))
     depth_min_valid_frac: float = field(default=0.3, metadata=rng(0.0, 1.0))
     dlt_eta: float = field(default=0.125, metadata=rng(0.0, 1.0))
     coast_s: float = field(default=0.15, metadata=rng(0.0, 5.0))  # missed this long -> lost
@@ -168,7 +168,7 @@ class MeasureConfig:
     board_tilt_from: str = field(default="depth", metadata=choices("depth", "pnp"))
     board_depth_samples: int = field(default=16, metadata=rng(4, 200))  # per side of the board's grid
     board_depth_extent: float = field(default=2.5, metadata=rng(0.1, 10.0))  # depth grid / dot quad size
-    pnp_tilt_weight: float = field(default=0.5, metadata=rng(0.0, 1.0))  # board tilt: PnP vs depth plane
+    pnp_tilt_weight: float = field(default=0.0, metadata=rng(0.0, 1.0))  # board tilt: PnP vs depth plane
     board_filter_alpha: float = field(default=0.3, metadata=rng(0.01, 1.0))  # board plane alpha-beta; 1 = off
     board_filter_beta: float = field(default=0.05, metadata=rng(0.0, 1.0))
     distance_filter_alpha: float = field(default=0.5, metadata=rng(0.01, 1.0))  # board distance; 1 = off
