@@ -17,13 +17,12 @@ from aerodisp.measure.pipeline import Pipeline
 from aerodisp.sim.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
-SCEN = ROOT / "hw/scenarios/table3_4_uav_3c.toml"
 DURATION_S = 5.0
 
 
-@pytest.fixture(scope="module")
-def clip():
-    sc = load_scenario(SCEN)
+@pytest.fixture(scope="module", params=["table3_4_uav_3c", "test_table3_4_uav_3c_fast"])
+def clip(request):
+    sc = load_scenario(ROOT / f"hw/scenarios/{request.param}.toml")
     src = SimSource(sc, realtime=False, epoch_ns=10**12, duration_s=DURATION_S)
     spec = src.targets_spec()
     frames = list(src.frames())
@@ -68,7 +67,8 @@ def test_table3_4_frequencies_from_the_measured_series(clip):
     _, _, meas, _ = pose["tip"]
     fx = sine_fit(t, meas[:, 0], f_min_hz=0.2, f_max_hz=2.0)
     fy = sine_fit(t, meas[:, 1], f_min_hz=0.5, f_max_hz=3.0)
-    seg = (t >= 1.0) & (t < min(7.0, t[-1]))  # the first flick starts at 1 s
+    decay = clip[0].rois[0].decay[0]  # where the flick starts is scenario data, not a measurement
+    seg = (t >= decay.start_s) & (t < decay.start_s + 2.5)
     fz = damped_fit(t[seg], meas[seg, 2], f0_hz=None)
     print(f"x {fx.freq_hz:.4f} Hz amp {fx.amp:.2f}; y {fy.freq_hz:.4f} Hz amp {fy.amp:.2f}; "
           f"z decay {fz.freq_hz:.4f} Hz zeta {fz.damping:.4f}")

@@ -113,7 +113,9 @@ class Pipeline:
         return out
 
     def _drain_track_events(self, t_ns: int) -> None:
-        for tr in (*self.dots, *self.rois):
+        for tr in self.dots:  # a dot's loss is reported once, as the board's
+            tr.events.clear()
+        for tr in self.rois:
             for sev, text in tr.events:
                 self._event(t_ns, sev, text)
             tr.events.clear()

@@ -17,6 +17,7 @@ import numpy as np
 from aerodisp.measure.detect import DiscFix
 from aerodisp.messages import LOCK_COASTING, LOCK_LOCKED, LOCK_LOST
 
+AREA_ALPHA, AREA_BETA = 0.3, 0.1  # gains of the log-area predictor (per frame)
 MIN_SHAPE = 0.6  # minor/major axis ratio below which a "disc" is a smear or two blobs
 
 
@@ -30,7 +31,8 @@ class Track:
     du_px: float = 0.0  # per-frame motion, for the prediction
     dv_px: float = 0.0
     radius_px: float | None = None
-    area_ref_px: float | None = None  # slow average of accepted areas
+    area_ref_px: float | None = None  # area expected in the next frame (alpha-beta on log area)
+    log_area_rate: float = 0.0  # per accepted frame: the disc grows as the camera or target approaches
     last_fix_ns: int | None = None
     quality: float = 0.0
     board_pt_mm: np.ndarray | None = None  # last 3D point in the board frame (re-acquisition)
@@ -48,11 +50,12 @@ class Track:
             return 0.0
         area_term = 1.0
         if self.area_ref_px:
+            tol = area_tol if self.lock != LOCK_LOST else 3 * area_tol  # the scale may have changed meanwhile
             ratio = fix.area_px / self.area_ref_px
             dev = abs(math.log(max(ratio, 1e-6)))
-            if dev > math.log1p(area_tol):
+            if dev > math.log1p(tol):
                 return 0.0
-            area_term = 1.0 - dev / math.log1p(area_tol) * 0.5
+            area_term = 1.0 - dev / math.log1p(tol) * 0.5
         contrast_term = min(fix.contrast / 60.0, 1.0)
         return float(max(0.0, min(1.0, fix.shape * area_term * (0.5 + 0.5 * contrast_term))))
 
@@ -65,8 +68,14 @@ class Track:
             self.events.append((6, f"target {self.name} regained"))
         self.u_px, self.v_px = fix.u_px, fix.v_px
         self.radius_px = fix.radius_px
-        a = self.area_ref_px
-        self.area_ref_px = fix.area_px if a is None else 0.9 * a + 0.1 * fix.area_px
+        la = math.log(max(fix.area_px, 1e-6))
+        if self.area_ref_px is None or self.lock == LOCK_LOST:
+            self.area_ref_px, self.log_area_rate = fix.area_px, 0.0
+        else:
+            pred = math.log(self.area_ref_px)
+            r = la - pred
+            self.log_area_rate += AREA_BETA * r
+            self.area_ref_px = math.exp(pred + AREA_ALPHA * r + self.log_area_rate)
         self.last_fix_ns = t_ns
         self.quality = quality
         self.lock = LOCK_LOCKED
