@@ -34,8 +34,9 @@ Format (units in the names; paths relative to the scenario file; unknown keys ar
     [[roi.decay]]                             # axis, freq_hz (damped), amp_mm, damping, start_s, repeat_s
     [[roi.noise]]                             # axis, band_hz = [lo, hi], rms_mm
 
-    [render]               # RenderParams below: sensor noise, brightness ramp, blur, rolling shutter,
-    rolling_shutter = true # timestamp jitter, drop probability, IR projector
+    [render]               # RenderParams below: sensor noise, brightness ramp, motion and lens blur,
+    rolling_shutter = true # rolling shutter, timestamp jitter, drop probability, IR projector, depth
+                           # skew/drift against colour, stereo shadows
 
     [[occlusion]]          # something passes over a target: target, start_s, duration_s
     [[depth_hole]]         # no depth around a target: target, start_s, duration_s
