@@ -199,7 +199,7 @@ function showRecordResult(r) {
   const good = r.result === "ACCEPTED";
   const txt = r.action + ": " + r.result + (r.elapsed_ms !== undefined ? " (" + r.elapsed_ms + " ms)" : "")
     + (r.error ? " \u2014 " + r.error : "");
-  setText("record-result", txt, good ? "v good" : "v bad");
+  setText("record-result", txt, "res " + (good ? "good" : "bad"));
 }
 
 function showCamera(cam) {
@@ -265,7 +265,7 @@ function record(action) {
     body: JSON.stringify({ action }) })
     .then((r) => r.json())
     .then(showRecordResult)
-    .catch((e) => setText("record-result", action + ": " + e.message, "v bad"))
+    .catch((e) => setText("record-result", action + ": " + e.message, "res bad"))
     .finally(() => buttons.forEach((b) => (b.disabled = false)));
 }
 
