@@ -145,7 +145,7 @@ class RigConfig:
     scenario: str = "../hw/scenarios/table3_4_uav_3c.toml"  # sim only
     replay_dir: str = ""  # replay only: a frame folder
     camera: str = "../hw/cameras/report-640x480.toml"
-    targets: str = "../hw/boards/table3_4_targets.toml"
+    targets: str = "../hw/boards/bridge-demo-targets.toml"
     fps: float = field(default=60.0, metadata=rng(1.0, 240.0))
     seed: int = field(default=1, metadata=rng(0))
     realtime: bool = True

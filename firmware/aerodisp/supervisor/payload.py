@@ -98,8 +98,9 @@ class Payload:
             from aerodisp.sim.scenario import load_scenario
 
             self.scenario = load_scenario(self.cfg.resolve(rc.scenario))
+            # live: the simulated camera streams until stopped, past the scenario's clip length
             src = SimSource(self.scenario, seed=rc.seed, realtime=rc.realtime, epoch_ns=self.epoch_ns,
-                            duration_s=None)
+                            duration_s=float("inf") if rc.realtime else None)
             self._targets_text = src.targets_toml_text()
             return src
         if self.rig == "replay":
