@@ -1,12 +1,11 @@
 """Speed of the measurement (not a test): 8 ROI targets + the reference board at 1280x800 on one core,
 against the report's full-frame chain on the same frames in the same run.
 
-Frames come from the simulated rig (Table 3.4 scenario, OV9782 1280x800 profile, 8 ROI targets
-spread around the board). Keys: measure_ms_per_frame, baseline_ms_per_frame, measure_speedup."""
+Frames come from the simulated rig (hw/scenarios/bench_8roi_1280x800.toml: OV9782 1280x800 global
+shutter, 8 ROI targets around the reference board). Keys: measure_ms_per_frame, baseline_ms_per_frame, measure_speedup."""
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from pathlib import Path
 
@@ -19,19 +18,9 @@ N_FRAMES = 60
 
 def _frames():
     from aerodisp.capture.sim import SimSource
-    from aerodisp.config import read_toml
-    from aerodisp.sim.scenario import scenario_from_table
+    from aerodisp.sim.scenario import load_scenario
 
-    path = ROOT / "hw/scenarios/table3_4_uav_3c.toml"
-    table = read_toml(path)
-    table["render"] = {**table.get("render", {}), "rolling_shutter": False}  # the OV9782 is global shutter
-    sc = scenario_from_table(table, path, camera=ROOT / "hw/cameras/oak-d-pro-ov9782-1280x800.toml")
-    base = sc.rois[0]
-    spots = [(110.0, 0.0), (110.0, 110.0), (110.0, -110.0), (0.0, 140.0), (0.0, -140.0),
-             (-230.0, 100.0), (-230.0, -100.0), (200.0, 60.0)]
-    rois = tuple(dataclasses.replace(base, name=f"t{i}", rest_mm=(x, y, base.rest_mm[2]))
-                 for i, (x, y) in enumerate(spots))
-    sc = dataclasses.replace(sc, rois=rois, fps=60.0)
+    sc = load_scenario(ROOT / "hw/scenarios/bench_8roi_1280x800.toml")
     src = SimSource(sc, realtime=False, epoch_ns=10**12, duration_s=N_FRAMES / sc.fps)
     return src.camera, src.targets_spec(), list(src.frames())
 

@@ -18,7 +18,7 @@ import numpy as np
 from aerodisp.measure.depth import Plane
 
 PERMS = np.array(list(itertools.permutations(range(4))), dtype=np.intp)
-IDENTIFY_TOL = 0.03  # affine-fit residual relative to the layout's spread: perspective stays well below
+IDENTIFY_TOL = 0.04  # similarity-fit residual relative to the layout's spread; perspective stays below
 
 
 class MirroredLayoutError(ValueError):
@@ -28,53 +28,46 @@ class MirroredLayoutError(ValueError):
 @dataclass(slots=True)
 class DotMatch:
     order: np.ndarray  # order[i] = index of the image point that is board dot i
-    residual: float  # relative affine-fit residual
+    residual: float  # relative similarity-fit residual
     angle_rad: float  # in-image rotation of the board's x axis
     scale: float  # image units per board mm
     ambiguous: bool  # another assignment fits almost as well (symmetric layout)
-
-
-def _affine_tables(board_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    b = np.column_stack([board_xy, np.ones(4)])
-    pinv = np.linalg.pinv(b)  # (3, 4): image = b @ (pinv @ image) when affine fits exactly
-    return pinv, np.eye(4) - b @ pinv
 
 
 def identify_dots(img_xy: np.ndarray, board_xy: np.ndarray, prev_angle_rad: float | None = None,
                   scale_hint: float | None = None) -> DotMatch | None:
     """Assign 4 of the image points to the board's dots by the layout alone (robust to rotation).
 
-    Every 4-subset and ordering is scored by the residual of an affine fit (the view is close to
-    fronto-parallel); orderings that see the board from -z are kept aside to say "mirrored".
-    A tie between orderings (a symmetric layout) is broken by the previous in-image angle.
+    Every 4-subset and ordering is scored by the residual of a similarity fit (rotation, scale,
+    shift: the view is close to fronto-parallel), in complex numbers: seen from +z, with the
+    image's y pointing down, image = a conj(board) + b; seen from -z (a mirrored file), image =
+    a board + b. A tie between orderings (a symmetric layout) is broken by the previous angle.
     """
     img_xy = np.asarray(img_xy, dtype=np.float64)
     if len(img_xy) < 4:
         return None
-    pinv, proj = _affine_tables(np.asarray(board_xy, dtype=np.float64))
-    cands: list[tuple[float, np.ndarray, np.ndarray]] = []
+    zb = board_xy[:, 0] - 1j * board_xy[:, 1]  # conj(board): the +z view
+    zb = zb - zb.mean()
+    zm = np.conj(zb)  # the mirrored view
+    nb = float((np.abs(zb) ** 2).sum())
+    cands: list[tuple[float, np.ndarray, complex]] = []
     best_mirror = math.inf
     for subset in itertools.combinations(range(len(img_xy)), 4):
         pts = img_xy[list(subset)]
-        x = pts[PERMS]  # (24, 4, 2)
-        spread = float(np.sqrt(((pts - pts.mean(0)) ** 2).sum(1).mean()))
+        w = (pts[:, 0] + 1j * pts[:, 1])[PERMS]  # (24, 4)
+        w = w - w.mean(1, keepdims=True)
+        spread = math.sqrt(float((np.abs(w[0]) ** 2).sum()) / 4)
         if spread <= 0:
             continue
-        res = np.sqrt((np.einsum("ij,pjk->pik", proj, x) ** 2).sum((1, 2)) / 4) / spread
-        m = np.einsum("ij,pjk->pik", pinv, x)  # (24, 3, 2): image = [bx, by, 1] @ m
-        lin = m[:, :2, :]
-        det = lin[:, 0, 0] * lin[:, 1, 1] - lin[:, 0, 1] * lin[:, 1, 0]
-        scale = np.sqrt(np.abs(det))
+        a = (w * np.conj(zb)).sum(1) / nb
+        res = np.sqrt((np.abs(w - a[:, None] * zb) ** 2).sum(1) / 4) / spread
+        am = (w * np.conj(zm)).sum(1) / nb
+        res_m = np.sqrt((np.abs(w - am[:, None] * zm) ** 2).sum(1) / 4) / spread
         if scale_hint is not None:
-            bad = np.abs(np.log(scale / scale_hint)) > math.log(1.5)
-            res = np.where(bad, np.inf, res)
-        for p in np.argsort(res):
-            if not np.isfinite(res[p]):
-                continue
-            if det[p] < 0:
-                cands.append((float(res[p]), np.array(subset)[PERMS[p]], lin[p]))
-            else:
-                best_mirror = min(best_mirror, float(res[p]))
+            res = np.where(np.abs(np.log(np.abs(a) / scale_hint)) > math.log(1.5), np.inf, res)
+        best_mirror = min(best_mirror, float(res_m.min()))
+        for p in np.flatnonzero(res <= IDENTIFY_TOL):
+            cands.append((float(res[p]), np.array(subset)[PERMS[p]], complex(a[p])))
     if not cands:
         if best_mirror < IDENTIFY_TOL:
             raise MirroredLayoutError("reference dots match targets.toml only mirrored: the camera sees the "
@@ -82,25 +75,14 @@ def identify_dots(img_xy: np.ndarray, board_xy: np.ndarray, prev_angle_rad: floa
         return None
     cands.sort(key=lambda c: c[0])
     best = cands[0]
-    if best[0] > IDENTIFY_TOL:
-        if best_mirror < IDENTIFY_TOL:
-            raise MirroredLayoutError("reference dots match targets.toml only mirrored: the camera sees the "
-                                      "board from -z (list the dots so that z = x cross y points to the camera)")
-        return None
     tie_tol = max(2.0 * best[0], 0.3 * IDENTIFY_TOL)
-    ties = [c for c in cands if c[0] <= tie_tol and not np.array_equal(c[1], best[1])]
-    same_set = [c for c in ties if set(c[1].tolist()) == set(best[1].tolist())]
-
-    def angle(lin: np.ndarray) -> float:
-        return math.atan2(lin[0, 1], lin[0, 0])
-
+    same_set = [c for c in cands[1:] if c[0] <= tie_tol and set(c[1].tolist()) == set(best[1].tolist())]
     chosen = best
     if same_set and prev_angle_rad is not None:
-        allc = [best, *same_set]
-        chosen = min(allc, key=lambda c: abs(math.remainder(angle(c[2]) - prev_angle_rad, 2 * math.pi)))
-    lin = chosen[2]
-    sc = math.sqrt(abs(lin[0, 0] * lin[1, 1] - lin[0, 1] * lin[1, 0]))
-    return DotMatch(chosen[1], chosen[0], angle(lin), sc, bool(same_set))
+        chosen = min([best, *same_set],
+                     key=lambda c: abs(math.remainder(math.atan2(c[2].imag, c[2].real) - prev_angle_rad, 2 * math.pi)))
+    a = chosen[2]
+    return DotMatch(chosen[1], chosen[0], math.atan2(a.imag, a.real), abs(a), bool(same_set))
 
 
 @dataclass(slots=True)

@@ -331,7 +331,8 @@ class Pipeline:
         z_guess = pose.to_cam(pts)[:, 2]
         groups: dict[int, list[int]] = {}
         for i, zg in zip(idx, z_guess.tolist(), strict=True):
-            half = max(1, int(round(0.5 * self.patch_mm[i] * self._px_per_mm(zg))))
+            # Patch sides rounded to 4 px, so that targets at similar range share one batch.
+            half = max(2, 2 * int(round(0.25 * self.patch_mm[i] * self._px_per_mm(zg))))
             groups.setdefault(half, []).append(i)
         out: dict[int, tuple[float | None, float | None]] = {}
         for half, members in groups.items():
