@@ -173,7 +173,6 @@ class MeasureConfig:
     board_filter_beta: float = field(default=0.05, metadata=rng(0.0, 1.0))
     distance_filter_alpha: float = field(default=0.5, metadata=rng(0.01, 1.0))  # board distance; 1 = off
     distance_filter_beta: float = field(default=0.3, metadata=rng(0.0, 1.0))
-    rolling_shutter_s: float = field(default=0.0, metadata=rng(0.0, 0.1))  # readout time to correct for
 
 
 @dataclass(frozen=True)
