@@ -38,3 +38,22 @@ def test_measure_folder_with_a_corrupt_png(tmp_path):
                        timeout=60)
     assert r.returncode == 2
     assert "targets.toml" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_bad_index_line_and_missing_rig_are_one_line_errors(tmp_path):
+    d = tmp_path / "clip"
+    r = subprocess.run([*AERODISP, "sim", "record", str(d), "--scenario",
+                        str(ROOT / "hw/scenarios/table3_4_uav_3c.toml"), "--duration", "0.1"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    text = (d / "rgb.txt").read_text().splitlines()
+    first = next(i for i, ln in enumerate(text) if ln and not ln.startswith("#"))
+    text[first] = "garbage-without-a-path"
+    (d / "rgb.txt").write_text("\n".join(text) + "\n")
+    out = tmp_path / "x.csv"
+    r = subprocess.run([*AERODISP, "measure", str(d), "--out", str(out)], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and not out.exists()
+    assert f"rgb.txt:{first + 1}:" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    (d / "rig.json").unlink()
+    r = subprocess.run([*AERODISP, "measure", str(d), "--out", str(out)], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "rig.json" in r.stderr and len(r.stderr.strip().splitlines()) == 1
