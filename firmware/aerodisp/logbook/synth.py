@@ -1,5 +1,6 @@
-"""Synthetic recorder workload that looks like camera data (smooth scene + sensor noise, not zeros,
-not white noise), for the benchmark and the power-cut tests:
+"""Synthetic recorder workload that looks like camera data, for the benchmark and the power-cut tests:
+a smooth scene with sensor noise through what the real devices do to it (ISP chroma at half
+resolution; stereo depth as quantised, median-filtered disparity, whole mm, holes):
 
     python -m aerodisp.logbook.synth --log-dir DIR --duration 10
 
@@ -23,7 +24,7 @@ import numpy as np
 from aerodisp import __version__, messages
 from aerodisp.capture.base import Frame
 from aerodisp.config import LogbookConfig
-from aerodisp.measure.camera import CameraModel
+from aerodisp.measure.camera import CameraModel, DepthProfile
 from aerodisp.timebase import NS_PER_S, now_ns
 
 
@@ -53,6 +54,30 @@ def _mavlink_pool() -> list[bytes]:
     return out
 
 
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)  # frames are immutable once handed over
+    return a
+
+
+def _isp_bgr(sensor: np.ndarray) -> np.ndarray:
+    """What a camera ISP hands over: 8-bit, chroma at half resolution (NV12/I420), converted to BGR
+    on the host (as depthai's getCvFrame does)."""
+    bgr = np.clip(sensor, 0, 255).astype(np.uint8)
+    return cv2.cvtColor(cv2.cvtColor(bgr, cv2.COLOR_BGR2YUV_I420), cv2.COLOR_YUV2BGR_I420)
+
+
+def _stereo_depth_mm(z_mm: np.ndarray, rng: np.random.Generator, dp: DepthProfile) -> np.ndarray:
+    """What a stereo depth engine hands over for a true depth field: disparity with sub-pixel noise,
+    quantised to 1/8 px, median-filtered (5x5), back to depth in whole mm (uint16 on the device),
+    with 2 % invalid pixels (0)."""
+    fb = dp.fx_px * dp.baseline_mm
+    disp = fb / z_mm + rng.normal(0.0, dp.subpixel_sigma_px, z_mm.shape)
+    disp = cv2.medianBlur((np.round(disp * 8.0) / 8.0).astype(np.float32), 5)
+    d = np.round(fb / disp).astype(np.float32)
+    d[rng.random(d.shape) < 0.02] = 0.0
+    return d
+
+
 class Workload:
     """Frames, Measurements and MAVLink traffic of a hovering rig watching n_targets red dots."""
 
@@ -73,13 +98,8 @@ class Workload:
         depth = 750.0 + 0.08 * (xx - width / 2) + 0.05 * (yy - height / 2) + _smooth_field(rng, height, width, 4) * 6
         self.rgb_pool, self.depth_pool = [], []
         for _ in range(pool):
-            rgb = np.clip(base + rng.normal(0.0, 2.0, base.shape), 0, 255).astype(np.uint8)
-            d = (depth + rng.normal(0.0, 0.6, depth.shape)).astype(np.float32)
-            d[rng.random(d.shape) < 0.02] = 0.0  # stereo holes
-            rgb.setflags(write=False)
-            d.setflags(write=False)
-            self.rgb_pool.append(rgb)
-            self.depth_pool.append(d)
+            self.rgb_pool.append(_readonly(_isp_bgr(base + rng.normal(0.0, 2.0, base.shape))))
+            self.depth_pool.append(_readonly(_stereo_depth_mm(depth, rng, DepthProfile())))
         self.mav = _mavlink_pool()
 
     def frame(self, seq: int, t_ns: int) -> tuple[Frame, messages.Measurement]:
