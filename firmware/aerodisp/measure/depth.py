@@ -75,7 +75,7 @@ def _row_median(a: np.ndarray, count: np.ndarray) -> np.ndarray:
 
 
 def patch_depths(depth_mm: np.ndarray, centres: list[tuple[float, float]], half_px: int, min_valid_frac: float,
-                 stride: int = 2) -> list[PatchDepth]:
+                 stride: int = 3) -> list[PatchDepth]:
     """`patch_depth` for several patches of one size at once, every `stride`-th pixel (stereo depth is
     correlated over several pixels, so the skipped ones carry little extra information).
 
