@@ -183,9 +183,10 @@ def measure_discs(bgr: np.ndarray, centres: list[tuple[float, float]], half_px: 
     # The moments of the background-subtracted weight are linear, m(red - bg) = m(red) - bg m(1),
     # so one stack of small integer images gives them all: two matrix products with [1, x, x^2]
     # and [1, y, y^2] make every window's sum of x^q y^p for q, p <= 2 at once.
-    rg = cv2.multiply(red, grown)
     rc = cv2.multiply(red, comp)
-    stack = np.concatenate([rg, grown]).astype(np.float32)  # (2 n s, s)
+    stack = np.empty((2 * n * s, s), np.float32)  # weights and support, as float32 for the products
+    cv2.multiply(red, grown, dst=stack[:n * s], dtype=cv2.CV_32F)
+    np.copyto(stack[n * s:], grown, casting="unsafe")
     pw = _powers(s)
     # Two plain 2D products (a batched matmul calls BLAS once per window and is 100x slower).
     rows = (stack @ pw).reshape(2, n, s, 3)  # per row: sums of x^q
