@@ -66,6 +66,11 @@ def fit_plane_inverse_depth(xn: np.ndarray, yn: np.ndarray, z_mm: np.ndarray, mi
 
 def _row_median(a: np.ndarray, count: np.ndarray) -> np.ndarray:
     """Median of the first `count` values of each row once sorted (invalid entries are +inf)."""
+    if count.size and (count == count[0]).all() and count[0] > 0:
+        # The usual case (as many valid values in every patch): a partial sort is enough.
+        lo_k, hi_k = (int(count[0]) - 1) // 2, int(count[0]) // 2
+        part = np.partition(a, [lo_k, hi_k], axis=1)
+        return 0.5 * (part[:, lo_k].astype(np.float64) + part[:, hi_k])
     srt = np.sort(a, axis=1)
     lo = np.clip((count - 1) // 2, 0, a.shape[1] - 1)
     hi = np.clip(count // 2, 0, a.shape[1] - 1)
