@@ -210,10 +210,13 @@ def measure_discs(bgr: np.ndarray, centres: list[tuple[float, float]], half_px: 
         contrast = np.where(n_c > 0, sum_rc / np.maximum(n_c, 1), 0.0) - bg
     half_c = (s - 1) / 2
     out: list[DiscFix | None] = [None] * n
+    # Python floats from here: indexing numpy arrays element by element costs more than the maths.
+    m00, mx, my, contrast = m00.tolist(), mx.tolist(), my.tolist(), contrast.tolist()
+    vxx, vyy, vxy = vxx.tolist(), vyy.tolist(), vxy.tolist()
     for i in range(n):
         if best[i] is None or not m00[i] > 0 or not contrast[i] > 1.0:
             continue
-        area = float(m00[i] / contrast[i])
+        area = m00[i] / contrast[i]
         tr, det = vxx[i] + vyy[i], vxx[i] * vyy[i] - vxy[i] * vxy[i]
         disc = math.sqrt(max(tr * tr / 4 - det, 0.0))
         l1, l2 = tr / 2 + disc, max(tr / 2 - disc, 0.0)
@@ -221,8 +224,8 @@ def measure_discs(bgr: np.ndarray, centres: list[tuple[float, float]], half_px: 
         sx, sy, sw, sh = best[i][2]
         edge = grow_px + 1
         touches = bool(sx < edge or sy < edge or sx + sw > s - edge or sy + sh > s - edge)
-        out[i] = DiscFix(float(mx[i] + x0[i] + half_c), float(my[i] + y0[i] + half_c), area, math.sqrt(max(area, 0.0) / math.pi),
-                         shape, float(contrast[i]), touches)
+        out[i] = DiscFix(mx[i] + x0[i] + half_c, my[i] + y0[i] + half_c, area, math.sqrt(max(area, 0.0) / math.pi),
+                         shape, contrast[i], touches)
     return out
 
 
