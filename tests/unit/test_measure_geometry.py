@@ -68,3 +68,12 @@ def test_integer_colour_pass_equals_the_hsv_test():
     hsv = cv2.cvtColor(img, cv2.COLOR_BGR2HSV).astype(int)
     h = hsv[..., 0][a != b]
     assert np.all((np.abs(h - 6) <= 1) | (np.abs(h - 174) <= 1) | (hsv[..., 1][a != b] >= 88))
+
+
+def test_project_px_matches_the_camera_model():
+    from aerodisp.measure.camera import CameraModel
+    from aerodisp.measure.geometry import project_px
+
+    cam = CameraModel(1280, 800, 798.0, 798.0, 641.2, 398.7, (-0.061, 0.072, 0.0002, 0.0003, -0.021))
+    pts = np.random.default_rng(3).uniform([-400, -300, 600], [400, 300, 1200], (200, 3))
+    assert np.abs(project_px(cam, pts) - cam.project(pts)).max() < 1e-9

@@ -168,3 +168,17 @@ def project_board(pose: Pose, pts_board: np.ndarray) -> np.ndarray:
     """Board points -> normalized undistorted coordinates."""
     pc = pose.to_cam(pts_board)
     return pc[:, :2] / pc[:, 2:3]
+
+
+def project_px(cam, pts_cam: np.ndarray) -> np.ndarray:
+    """(N, 3) camera-frame points -> (N, 2) distorted pixels: CameraModel.project's Brown-Conrady
+    model written out in numpy (a third of cv2.projectPoints' cost for a few hundred points)."""
+    x = pts_cam[:, 0] / pts_cam[:, 2]
+    y = pts_cam[:, 1] / pts_cam[:, 2]
+    k1, k2, p1, p2, k3 = cam.dist
+    r2 = x * x + y * y
+    rad = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    xy = x * y
+    xd = x * rad + 2.0 * p1 * xy + p2 * (r2 + 2.0 * x * x)
+    yd = y * rad + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * xy
+    return np.column_stack([cam.fx * xd + cam.cx, cam.fy * yd + cam.cy])

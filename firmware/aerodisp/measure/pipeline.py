@@ -30,6 +30,7 @@ from aerodisp.measure.geometry import (
     identify_dots,
     pnp_pose,
     pose_on_plane,
+    project_px,
     reprojection_rms,
 )
 from aerodisp.measure.targets import TargetsSpec
@@ -102,7 +103,7 @@ class Pipeline:
         return self.cam.fx / max(z_mm, 1.0)
 
     def _project(self, pose: Pose, pts_board: np.ndarray) -> np.ndarray:
-        return self.cam.project(pose.to_cam(np.atleast_2d(pts_board)))
+        return project_px(self.cam, pose.to_cam(np.atleast_2d(pts_board)))
 
     def _event(self, t_ns: int, sev: int, text: str) -> None:
         self._events.append(Event(t_ns, sev, "measure", text))
