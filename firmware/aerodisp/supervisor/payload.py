@@ -25,7 +25,7 @@ from typing import Any
 
 from aerodisp import __version__
 from aerodisp.capture.base import CaptureError, FrameSource
-from aerodisp.config import PayloadConfig
+from aerodisp.config import ConfigError, PayloadConfig
 from aerodisp.messages import (
     LOCK_LOCKED,
     SEV_CRITICAL,
@@ -89,6 +89,7 @@ class Payload:
         self._measure_thread: threading.Thread | None = None
         self._targets_text = ""
         self._pipeline = None
+        self.config_error = ""
 
     # ------------------------------------------------------------------ building
     def _make_source(self) -> FrameSource:
@@ -240,6 +241,12 @@ class Payload:
                 self._measure_once()
                 if self.rig != "oak":
                     break  # a finite source ended
+            except ConfigError as e:  # e.g. a mirrored target layout, found at the first lock
+                self.stats.error = str(e)
+                self.publish_event(Event(now_ns(), SEV_CRITICAL, "measure", f"config error: {e}"))
+                self.config_error = str(e)
+                self.stop_event.set()
+                break
             except CaptureError as e:
                 self.stats.error = str(e)
                 self.publish_event(Event(now_ns(), SEV_CRITICAL, "camera", f"camera lost: {e}"))
@@ -364,6 +371,9 @@ class Payload:
             self.out.write("\n")
         print(f"aerodisp: stopped after {self.stats.frames} frames, {self.stats.restarts} restarts"
               + (f", logs in {self.log_dir}" if self.recorder is not None else ""), file=self.out)
+        if self.config_error:
+            print(f"aerodisp: config error: {self.config_error}", file=sys.stderr)
+            return 2
         return 0
 
     def shutdown(self) -> None:
