@@ -71,7 +71,7 @@ def _coerce(value: Any, tp: Any, where: str, meta: dict[str, Any], src: str) -> 
         if origin is tuple and args and args[-1] is not Ellipsis:
             if len(value) != len(args):
                 raise ConfigError(f"{src}: {where}: must have {len(args)} elements, got {len(value)}")
-            items = [_coerce(v, a, f"{where}[{i}]", meta, src) for i, (v, a) in enumerate(zip(value, args))]
+            items = [_coerce(v, a, f"{where}[{i}]", meta, src) for i, (v, a) in enumerate(zip(value, args, strict=True))]
             return tuple(items)
         elem = args[0] if args else Any
         items = [_coerce(v, elem, f"{where}[{i}]", meta, src) for i, v in enumerate(value)]
