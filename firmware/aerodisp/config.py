@@ -179,6 +179,7 @@ class MeasureConfig:
 class LogbookConfig:
     enabled: bool = True
     record_on_start: bool = True  # False: wait for MAV_CMD_VIDEO_START_CAPTURE or arming
+    segments_follow_arming: bool = True  # arming starts a segment, disarming finishes it
     log_dir: str = "/var/lib/aerodisp/logs"
     chunk_size_bytes: int = field(default=262_144, metadata=rng(16_384, 64 * 1024 * 1024))
     zstd_level: int = field(default=1, metadata=rng(1, 19))

@@ -137,6 +137,7 @@ class SimAutopilot:
         self.timesync_replies = 0
         self.acks: collections.Counter[tuple[int, int]] = collections.Counter()  # (command, result)
         self.forwarded = 0
+        self.armed = False
         self._thread: threading.Thread | None = None
         self._next_hb = t0
         try:
@@ -192,6 +193,7 @@ class SimAutopilot:
     def reboot(self) -> None:
         now = now_ns()
         self.boot_mono_ns = now
+        self.armed = False
         for lk in self.links:
             lk.intervals.clear()
             lk.routes.clear()
@@ -255,8 +257,7 @@ class SimAutopilot:
         if now >= self._next_hb:
             self._next_hb += 1_000_000_000
             for lk in self.links:
-                lk.mav.heartbeat_send(mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA,
-                                      mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 5, mavlink2.MAV_STATE_STANDBY)
+                self._heartbeat(lk)
         sample = None
         for lk in self.links:
             for mid, iv in lk.intervals.items():
@@ -330,6 +331,13 @@ class SimAutopilot:
         elif tp == "REQUEST_DATA_STREAM" and tsys == self.p.system_id:
             self._data_stream(lk, m, now)
 
+    def _heartbeat(self, lk: SimLink) -> None:
+        base = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        if self.armed:
+            base |= mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
+        state = mavlink2.MAV_STATE_ACTIVE if self.armed else mavlink2.MAV_STATE_STANDBY
+        lk.mav.heartbeat_send(mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA, base, 5, state)
+
     def _ack(self, lk: SimLink, m, result: int) -> None:
         lk.mav.command_ack_send(m.command, result, 0, 0, m.get_srcSystem(), m.get_srcComponent())
         self.acks[(m.command, result)] += 1
@@ -361,13 +369,17 @@ class SimAutopilot:
                 self._send_stream(lk, msg_id, self._sample(now))
             elif msg_id == mavlink2.MAVLINK_MSG_ID_HEARTBEAT:
                 self._ack(lk, m, mavlink2.MAV_RESULT_ACCEPTED)
-                lk.mav.heartbeat_send(mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA,
-                                      mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 5, mavlink2.MAV_STATE_STANDBY)
+                self._heartbeat(lk)
             elif msg_id == mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
                 self._ack(lk, m, mavlink2.MAV_RESULT_ACCEPTED)
                 self._send_version(lk)
             else:
                 self._ack(lk, m, mavlink2.MAV_RESULT_FAILED)
+        elif cmd == mavlink2.MAV_CMD_COMPONENT_ARM_DISARM and p1 in (0.0, 1.0):
+            self.armed = p1 == 1.0
+            self._ack(lk, m, mavlink2.MAV_RESULT_ACCEPTED)
+            for other in self.links:  # the new state goes out at once, as ArduPilot's next heartbeat would
+                self._heartbeat(other)
         elif cmd == mavlink2.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN and p1 == 1.0:  # reboot the autopilot
             self._ack(lk, m, mavlink2.MAV_RESULT_ACCEPTED)
             self.request_reboot()

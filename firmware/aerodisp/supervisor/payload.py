@@ -171,6 +171,10 @@ class Payload:
             self.camera = CameraComponent(self.link.encoder(mc.camera_component), self.recorder, info)
             self.link.add_handler(self.camera.handle)
             self.link.add_ticker(self.camera.tick, 10.0)
+        if self.recorder is not None and self.cfg.logbook.segments_follow_arming:
+            from aerodisp.supervisor.arming import ArmingSegments
+
+            self.link.add_handler(ArmingSegments(self.recorder, self.publish_event).handle)
         if self.cfg.downlink.enabled:
             from aerodisp.mavlink.downlink import Downlink
 
