@@ -5,13 +5,17 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import socket
 import time
 
 import numpy as np
 
 from aerodisp.config import MavlinkConfig
+from aerodisp.mavlink import mavlink2
 from aerodisp.mavlink.link import AutopilotLink
+from aerodisp.mavlink.streams import MavParser
 from aerodisp.sim.autopilot import SimAutopilot, SimAutopilotParams
+from aerodisp.timebase import now_ns
 
 # Only the streams a test asks for: quaternion attitude 50 Hz, local position 20 Hz, UTC 1 Hz.
 TEST_STREAMS = {"telemetry_hz": 50.0, "euler_hz": 0.0, "position_hz": 20.0, "global_position_hz": 0.0,
@@ -74,3 +78,43 @@ def link_and_sim(link_kw: dict | None = None, **ap_kw):
     finally:
         link.stop()
         ap.stop()
+
+
+class RawPeer:
+    """A bare pymavlink peer on udpin:127.0.0.1:0 (a ground station, or a companion), as the simulated
+    autopilot's links see it: replies go to where the autopilot last sent from."""
+
+    def __init__(self, system: int, component: int):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.05)
+        self.port = self.sock.getsockname()[1]
+        self.peer = None
+        self.parser = MavParser()
+        self.rx: list[tuple[int, object]] = []  # (host receive time ns, message)
+        self.mav = mavlink2.MAVLink(self, system, component)
+
+    def write(self, buf) -> None:
+        assert self.peer is not None, "nothing received yet: no address to answer"
+        self.sock.sendto(bytes(buf), self.peer)
+
+    def pump(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            try:
+                data, self.peer = self.sock.recvfrom(65535)
+            except TimeoutError:
+                continue
+            t = now_ns()
+            self.rx += [(t, m) for m in self.parser.feed(data)]
+            self.parser.reset()
+
+    def timed(self, tp: str) -> list[tuple[int, object]]:
+        return [(t, m) for t, m in self.rx if m.get_type() == tp]
+
+    def of(self, tp: str, comp: int | None = None, since_ns: int = 0) -> list:
+        return [m for t, m in self.rx if m.get_type() == tp and t >= since_ns
+                and (comp is None or m.get_srcComponent() == comp)]
+
+    def close(self) -> None:
+        self.sock.close()

@@ -3,59 +3,18 @@ ArduPilot's, command ACKs, per-link message intervals, and the REQUEST_DATA_STRE
 
 from __future__ import annotations
 
-import socket
-import time
-
 import pytest
-from mavsim_helpers import link_and_sim, wait_until
+from mavsim_helpers import RawPeer, link_and_sim, wait_until
 
 from aerodisp.mavlink import mavlink2
-from aerodisp.mavlink.streams import MavParser
 from aerodisp.timebase import now_ns
 
 GCS_SYS, GCS_COMP = 255, 190
 
 
-class RawGcs:
-    """A ground station on udpin:127.0.0.1:0 (where the sim's GCS link sends), pymavlink only."""
-
-    def __init__(self):
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", 0))
-        self.sock.settimeout(0.05)
-        self.port = self.sock.getsockname()[1]
-        self.peer = None
-        self.parser = MavParser()
-        self.msgs: list = []
-        self.mav = mavlink2.MAVLink(self, GCS_SYS, GCS_COMP)
-
-    def write(self, buf) -> None:
-        assert self.peer is not None
-        self.sock.sendto(bytes(buf), self.peer)
-
-    def pump(self, seconds: float) -> None:
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            try:
-                data, addr = self.sock.recvfrom(65535)
-            except TimeoutError:
-                continue
-            self.peer = addr
-            for m in self.parser.feed(data):
-                self.msgs.append((time.monotonic(), m))
-            self.parser.reset()
-
-    def of(self, tp: str, comp: int | None = None, since: float = 0.0) -> list:
-        return [m for t, m in self.msgs if m.get_type() == tp and t >= since
-                and (comp is None or m.get_srcComponent() == comp)]
-
-    def close(self) -> None:
-        self.sock.close()
-
-
 @pytest.fixture()
 def gcs():
-    g = RawGcs()
+    g = RawPeer(GCS_SYS, GCS_COMP)
     yield g
     g.close()
 
@@ -68,9 +27,9 @@ def test_routing_acks_and_per_link_intervals(gcs):
         assert len(gcs.of("HEARTBEAT", comp=1)) >= 1
         assert gcs.of("HEARTBEAT", comp=191) == []
         gcs.mav.heartbeat_send(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-        t_spoke = time.monotonic()
+        t_spoke = now_ns()
         gcs.pump(1.2)
-        assert len(gcs.of("HEARTBEAT", comp=191, since=t_spoke)) >= 1  # now it is routed
+        assert len(gcs.of("HEARTBEAT", comp=191, since_ns=t_spoke)) >= 1  # now it is routed
         # a command for a camera component: routed only once that component has spoken on the
         # companion link, then forwarded there and not ACKed by the autopilot
         def ask_camera():
@@ -83,11 +42,11 @@ def test_routing_acks_and_per_link_intervals(gcs):
         link.encoder(100).heartbeat_send(mavlink2.MAV_TYPE_CAMERA, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0)
         gcs.pump(0.3)
         assert len(gcs.of("HEARTBEAT", comp=100)) == 1  # the camera's heartbeat reached the ground
-        t_cmd = time.monotonic()
+        t_cmd = now_ns()
         ask_camera()
         assert cnt.get("COMMAND_LONG") == 1
         assert cnt.last["COMMAND_LONG"].target_component == 100
-        assert [a for a in gcs.of("COMMAND_ACK", comp=1, since=t_cmd)
+        assert [a for a in gcs.of("COMMAND_ACK", comp=1, since_ns=t_cmd)
                 if a.command == mavlink2.MAV_CMD_REQUEST_MESSAGE] == []
         # commands to the autopilot itself: ACKed with the true result
         cases = [
@@ -103,10 +62,10 @@ def test_routing_acks_and_per_link_intervals(gcs):
              mavlink2.MAV_RESULT_ACCEPTED),
         ]
         for (cmd, p1, p2), want in cases:
-            t_cmd = time.monotonic()
+            t_cmd = now_ns()
             gcs.mav.command_long_send(1, 1, cmd, 0, p1, p2, 0, 0, 0, 0, 0)
             gcs.pump(0.3)
-            acks = [a for a in gcs.of("COMMAND_ACK", comp=1, since=t_cmd) if a.command == cmd]
+            acks = [a for a in gcs.of("COMMAND_ACK", comp=1, since_ns=t_cmd) if a.command == cmd]
             assert [a.result for a in acks] == [want], (cmd, p1)
             assert acks[0].target_system == GCS_SYS and acks[0].target_component == GCS_COMP
         # GET_MESSAGE_INTERVAL reported the interval back; REQUEST_MESSAGE sent exactly one
@@ -116,10 +75,10 @@ def test_routing_acks_and_per_link_intervals(gcs):
         versions = gcs.of("AUTOPILOT_VERSION")
         assert len(versions) == 1 and versions[0].capabilities & mavlink2.MAV_PROTOCOL_CAPABILITY_MAVLINK2
         # the interval was set for the GCS link only: ATTITUDE at 10 Hz there, none to the companion
-        t0 = time.monotonic()
+        t0 = now_ns()
         gcs.pump(1.5)
-        n_att = len(gcs.of("ATTITUDE", since=t0))
-        assert n_att / (time.monotonic() - t0) == pytest.approx(10.0, rel=0.15)
+        n_att = len(gcs.of("ATTITUDE", since_ns=t0))
+        assert n_att / ((now_ns() - t0) / 1e9) == pytest.approx(10.0, rel=0.15)
         assert cnt.get("ATTITUDE") == 0
         # TIMESYNC replies go back on the link that asked
         gcs.mav.timesync_send(0, 777)

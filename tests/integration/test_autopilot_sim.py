@@ -7,55 +7,26 @@ from __future__ import annotations
 import json
 import math
 import random
-import socket
 import time
 
 import numpy as np
 import pytest
+from mavsim_helpers import RawPeer
 
 from aerodisp.mavlink import mavlink2
-from aerodisp.mavlink.streams import MavParser, send_set_message_interval
+from aerodisp.mavlink.streams import send_set_message_interval
 from aerodisp.sim.autopilot import EARTH_RADIUS_M, Outbox, SimAutopilot, SimAutopilotParams
 from aerodisp.timebase import now_ns
 
 
-class RawCompanion:
-    def __init__(self):
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", 0))
-        self.sock.settimeout(0.05)
-        self.port = self.sock.getsockname()[1]
-        self.peer = None
-        self.parser = MavParser()
-        self.mav = mavlink2.MAVLink(self, 1, 191)
-        self.rx: list[tuple[int, object]] = []
-
-    def write(self, buf) -> None:
-        self.sock.sendto(bytes(buf), self.peer)
-
-    def pump(self, seconds: float) -> None:
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            try:
-                data, self.peer = self.sock.recvfrom(65535)
-            except TimeoutError:
-                continue
-            t = now_ns()
-            self.rx += [(t, m) for m in self.parser.feed(data)]
-            self.parser.reset()
-
-    def of(self, tp: str) -> list[tuple[int, object]]:
-        return [(t, m) for t, m in self.rx if m.get_type() == tp]
-
-
 @pytest.fixture()
 def comp():
-    c = RawCompanion()
+    c = RawPeer(1, 191)
     yield c
-    c.sock.close()
+    c.close()
 
 
-def start(comp: RawCompanion, **kw) -> SimAutopilot:
+def start(comp: RawPeer, **kw) -> SimAutopilot:
     return SimAutopilot(SimAutopilotParams(companion=f"udpout:127.0.0.1:{comp.port}", gcs=None, **kw)).start()
 
 
@@ -68,7 +39,7 @@ def test_jitter_delays_within_bound_and_order_kept(comp):
         comp.pump(2.0)
     finally:
         ap.stop()
-    msgs = comp.of("ATTITUDE_QUATERNION")
+    msgs = comp.timed("ATTITUDE_QUATERNION")
     assert len(msgs) > 150
     # each message was sampled at the host instant of its time_boot_ms: delay = receive - that,
     # i.e. up to 1 ms to the loop pass (the boot millisecond is floored) + jitter + scheduling (which
@@ -108,21 +79,21 @@ def test_messages_match_trajectory_truth_and_gps_time_flag(comp):
         comp.pump(1.0)
     finally:
         ap.stop()
-    for _, m in comp.of("LOCAL_POSITION_NED"):
+    for _, m in comp.timed("LOCAL_POSITION_NED"):
         tr = ap.truth_at(ap.mono_of_boot_ns(m.time_boot_ms * 1_000_000))
         assert np.allclose([m.x, m.y, m.z], tr["pos_ned_m"], atol=1e-6)
-    for _, m in comp.of("GLOBAL_POSITION_INT"):
+    for _, m in comp.timed("GLOBAL_POSITION_INT"):
         pos = ap.truth_at(ap.mono_of_boot_ns(m.time_boot_ms * 1_000_000))["pos_ned_m"]
         lat = ap.p.home_lat_deg + math.degrees(pos[0] / EARTH_RADIUS_M)
         assert m.lat == pytest.approx(lat * 1e7, abs=1)  # 1e-7 deg = 1.1 cm
         assert m.relative_alt == pytest.approx(-pos[2] * 1000, abs=1)
         assert m.alt == pytest.approx((ap.p.home_alt_m - pos[2]) * 1000, abs=1)
-    att = comp.of("ATTITUDE")
+    att = comp.timed("ATTITUDE")
     assert len(att) >= 8
     for _, m in att:
         st = ap.traj.state((ap.mono_of_boot_ns(m.time_boot_ms * 1_000_000) - ap.epoch_ns) / 1e9)
         assert np.allclose([m.roll, m.pitch, m.yaw], st.euler_rad, atol=1e-6)
-    st_msgs = comp.of("SYSTEM_TIME")
+    st_msgs = comp.timed("SYSTEM_TIME")
     assert st_msgs and all(m.time_unix_usec == 0 and m.time_boot_ms > 0 for _, m in st_msgs)  # no GPS fix
 
 
