@@ -88,3 +88,21 @@ def test_fast_message_path_writes_the_stock_writers_bytes():
     fast = _in_thread(lambda: _write(msgs, fast=True))
     assert fast == stock
     assert mcap_shims.shim_active()
+
+
+def test_chunk_crcs_from_the_fast_crc_are_zlibs():
+    import zlib
+
+    import mcap.writer
+
+    msgs = _image_messages(30)
+    f1 = _in_thread(lambda: (mcap_shims.use_level_in_this_thread(1), _write(msgs, fast=True))[1])
+    assert mcap.writer.zlib.crc32 is not zlib.crc32  # the ISA-L CRC is what the writer calls
+    chunks = _chunks(f1)
+    assert len(chunks) >= 5
+    for c in chunks:
+        raw = _decompressed(c)
+        assert c.uncompressed_crc == zlib.crc32(raw) != 0
+    blob = bytes(range(256)) * 999 + b"tail"
+    assert mcap.writer.zlib.crc32(blob) == zlib.crc32(blob)
+    assert mcap.writer.zlib.crc32(blob, 12345) == zlib.crc32(blob, 12345)

@@ -52,19 +52,47 @@ def _pad4(n: int) -> int:
     return (-n) % 4
 
 
-def encode_raw_image(t_ns: int, frame_id: str, encoding: str, pixels: np.ndarray) -> bytes:
-    """CDR bytes of a RawImage holding `pixels` (HxW or HxWxC): one struct.pack for the header."""
-    h, w = pixels.shape[:2]
+def _header(t_ns: int, frame_id: str, encoding: str, w: int, h: int) -> bytes:
+    """Everything of a RawImage's CDR before the pixel bytes: one struct.pack. Its length is a multiple
+    of 4, so the pixels that follow are aligned for any dtype a view over the buffer uses."""
     fid = frame_id.encode()
     enc = encoding.encode()
     sec, nsec = divmod(int(t_ns), 1_000_000_000)
     n_fid, n_enc = len(fid) + 1, len(enc) + 1  # CDR strings count their NUL
     pad1 = _pad4(12 + n_fid)  # payload offsets: Time (8) + length (4) + frame_id
     pad2 = _pad4(12 + n_fid + pad1 + 12 + n_enc)
-    data = pixels.tobytes()  # C order, copies a strided crop
-    head = struct.pack(f"<4siII{n_fid}s{pad1}xIII{n_enc}s{pad2}xII", _CDR_LE, sec, nsec, n_fid, fid, w, h, n_enc,
-                       enc, w * _BYTES_PER_PIXEL[encoding], len(data))
-    return head + data
+    step = w * _BYTES_PER_PIXEL[encoding]
+    return struct.pack(f"<4siII{n_fid}s{pad1}xIII{n_enc}s{pad2}xII", _CDR_LE, sec, nsec, n_fid, fid, w, h, n_enc,
+                       enc, step, step * h)
+
+
+def encode_raw_image(t_ns: int, frame_id: str, encoding: str, pixels: np.ndarray) -> bytes:
+    """CDR bytes of a RawImage holding `pixels` (HxW or HxWxC): one struct.pack for the header."""
+    h, w = pixels.shape[:2]
+    return b"".join((_header(t_ns, frame_id, encoding, w, h), np.ascontiguousarray(pixels).data))
+
+
+def encode_mosaic(t_ns: int, frame_id: str, encoding: str, img: np.ndarray, x0s: list[int], y0s: list[int],
+                  w: int, h: int) -> bytearray:
+    """A RawImage of the tiles img[y0:y0+h, x0:x0+w] side by side (frame_id from mosaic_frame_id), each
+    tile copied once, straight from the frame into the message buffer (no intermediate mosaic, no
+    tobytes, no header + data concatenation). A float depth frame (mm) is cut into a float tile row
+    first, then cast into the buffer as 16UC1 by depth_to_16uc1's OpenCV cast."""
+    n = len(x0s)
+    head = _header(t_ns, frame_id, encoding, n * w, h)
+    ch = _BYTES_PER_PIXEL[encoding] // np.dtype(_DTYPE[encoding]).itemsize
+    shape = (h, n * w, ch) if ch > 1 else (h, n * w)
+    buf = bytearray(len(head) + int(np.prod(shape)) * np.dtype(_DTYPE[encoding]).itemsize)
+    buf[:len(head)] = head
+    out = np.frombuffer(buf, dtype=_DTYPE[encoding], offset=len(head)).reshape(shape)
+    convert = encoding == "16UC1" and img.dtype != np.uint16
+    dst = np.empty((h, n * w), img.dtype) if convert else out
+    for k in range(n):
+        x0, y0 = x0s[k], y0s[k]
+        dst[:, k * w:(k + 1) * w] = img[y0:y0 + h, x0:x0 + w]
+    if convert:
+        cv2.multiply(dst, float(DEPTH_UNITS_PER_MM), dst=out, dtype=cv2.CV_16U)
+    return buf
 
 
 @dataclass(frozen=True, slots=True)

@@ -14,15 +14,25 @@ tests/unit/test_logbook_shims.py proves the chunks are byte-identical to zstanda
 2. A faster ChunkBuilder.add_message (and message index records): one struct.pack per record
 instead of a pack and a write per field plus a seek back for the length (mcap's RecordBuilder);
 byte-identical output (tested), about 3x less CPU per message.
+
+3. The CRC-32 of every chunk (mcap.writer's module global `zlib`, used only for `crc32`): the same
+IEEE CRC-32 from ISA-L (carry-less multiply, >10x zlib's speed), when `isal` is importable. It was
+~4 ms of the writer's CPU per second of data; the value is identical (tested), so every reader checks it.
 """
 
 from __future__ import annotations
 
 import struct
 import threading
+import zlib
 from importlib.metadata import PackageNotFoundError, version
 
 import zstandard
+
+try:
+    from isal.isal_zlib import crc32 as _fast_crc32
+except ImportError:  # the pinned dependency is missing: zlib's CRC, same values, slower
+    _fast_crc32 = zlib.crc32
 
 PINNED_MCAP = "1.6.0"
 MCAP_DEFAULT_LEVEL = 3
@@ -51,6 +61,15 @@ class _LevelledZstd:
         return getattr(zstandard, name)
 
 
+class _FastCrcZlib:
+    """Stands in for the `zlib` module inside mcap.writer: crc32 from ISA-L, anything else zlib's."""
+
+    crc32 = staticmethod(_fast_crc32)
+
+    def __getattr__(self, name: str):
+        return getattr(zlib, name)
+
+
 _SHIM = _LevelledZstd()
 _installed = False
 
@@ -72,6 +91,8 @@ def install() -> bool:
     if _mcap_version() != PINNED_MCAP or getattr(mcap.writer, "zstandard", None) is not zstandard:
         return False
     mcap.writer.zstandard = _SHIM
+    if getattr(mcap.writer, "zlib", None) is zlib:
+        mcap.writer.zlib = _FastCrcZlib()
     _installed = True
     return True
 

@@ -42,6 +42,7 @@ _USED_REFRESH_S = 5.0
 _POLL_S = 0.2  # the writer drains the queue in batches, waking at most 5x/s: per-wake-up cache and
 # scheduler costs were half its CPU at 50 wake-ups/s. Timed flushes still happen on time (it wakes for them).
 _STOP = object()
+_FULL_ID = images.origin_frame_id(chs.FULL_FRAME_ID, 0, 0)
 _MIN_FREE_AFTER_ERROR = 16 * MB  # after a write error, restart only on a medium that clearly has room again
 
 
@@ -323,19 +324,21 @@ class Recorder:
                 if (dh, dw) != (h, w):  # on the RGB grid by contract; scaled in case a source delivers it smaller
                     u, v = [x * dw / w for x in u], [y * dh / h for y in v]
                 self._write_crops(names, depth, u, v, self.cfg.crop_depth_px, True, t, seq)
-        full_id = images.origin_frame_id(chs.FULL_FRAME_ID, 0, 0)
         if self._rate_rgb.due(t):
-            self._write_image(chs.FULL_RGB_TOPIC, False, t, seq, full_id, rgb)
+            self._write_image(chs.FULL_RGB_TOPIC, False, t, seq, _FULL_ID, rgb)
         if depth is not None and self._rate_depth.due(t):
-            self._write_image(chs.FULL_DEPTH_TOPIC, True, t, seq, full_id, depth)
+            self._write_image(chs.FULL_DEPTH_TOPIC, True, t, seq, _FULL_ID, depth)
 
     def _write_crops(self, names: list[str], img: np.ndarray, u: list[float], v: list[float], size_px: int,
                      depth: bool, t: int, seq: int) -> None:
         x0s, y0s, cw, ch = images.crop_windows(img.shape[1], img.shape[0], u, v, size_px)
         kind = "depth" if depth else "rgb"
         if self.cfg.crop_layout == "mosaic":
-            mosaic = np.concatenate([img[y0:y0 + ch, x0:x0 + cw] for x0, y0 in zip(x0s, y0s, strict=True)], axis=1)
-            self._write_image(chs.mosaic_topic(kind), depth, t, seq, images.mosaic_frame_id(names, x0s, y0s), mosaic)
+            topic = chs.mosaic_topic(kind)
+            data = images.encode_mosaic(t, images.mosaic_frame_id(names, x0s, y0s), "16UC1" if depth else "bgr8",
+                                        img, x0s, y0s, cw, ch)
+            self._seg.file.write(self._img_spec(topic, depth), t, data, seq)
+            self._messages += 1
             return
         for name, x0, y0 in zip(names, x0s, y0s, strict=True):
             self._write_image(chs.crop_topic(name, kind), depth, t, seq, images.origin_frame_id(name, x0, y0),
