@@ -6,6 +6,7 @@ gives no z (None) rather than a number made of a few stray pixels.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -35,6 +36,20 @@ class Plane:
     count: int
 
 
+def _solve3(m: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """m x = r for a 3x3 symmetric positive definite m, by Cramer's rule on Python floats
+    (np.linalg.solve's dispatch costs more than the arithmetic)."""
+    (a, b, c), (_, e, f), (_, _, i) = m.tolist()
+    r0, r1, r2 = r.tolist()
+    c00, c01, c02 = e * i - f * f, c * f - b * i, b * f - c * e
+    det = a * c00 + b * c01 + c * c02
+    if not det:
+        raise np.linalg.LinAlgError("singular plane normal equations")
+    c11, c12, c22 = a * i - c * c, b * c - a * f, a * e - b * b
+    return np.array([c00 * r0 + c01 * r1 + c02 * r2, c01 * r0 + c11 * r1 + c12 * r2,
+                     c02 * r0 + c12 * r1 + c22 * r2]) / det
+
+
 def fit_plane_inverse_depth(xn: np.ndarray, yn: np.ndarray, z_mm: np.ndarray, min_count: int = 30) -> Plane | None:
     """Plane through points on rays (xn, yn, 1) at depth z: n.(xn, yn, 1) z = d is linear in 1/z.
 
@@ -42,26 +57,31 @@ def fit_plane_inverse_depth(xn: np.ndarray, yn: np.ndarray, z_mm: np.ndarray, mi
     """
     if z_mm.size < min_count:
         return None
-    a = np.column_stack([xn, yn, np.ones_like(xn)])
+    a = np.empty((z_mm.size, 3))
+    a[:, 0], a[:, 1], a[:, 2] = xn, yn, 1.0
     inv = 1.0 / z_mm
-    keep = np.ones(z_mm.size, bool)
+    ak, inv_k, z_k = a, inv, z_mm
+    keep = None
     p = np.zeros(3)
     for _ in range(2):
-        ak = a[keep]
-        p = np.linalg.solve(ak.T @ ak, ak.T @ inv[keep])  # normal equations: 3x3, well conditioned here
+        p = _solve3(ak.T @ ak, inv_k @ ak)  # normal equations: 3x3, well conditioned here
         res = z_mm - 1.0 / (a @ p)
-        dev = np.abs(res - np.mean(res[keep]))
-        k = int(keep.sum()) // 2
-        sig = 1.4826 * float(np.partition(dev[keep], k)[k])
+        res_k = res if keep is None else res[keep]
+        dev = np.abs(res - float(res_k.sum()) / res_k.size)
+        dev_k = dev if keep is None else dev[keep]
+        k = dev_k.size // 2
+        sig = 1.4826 * float(np.partition(dev_k, k)[k])
         if sig <= 0:
             break
         keep = dev <= MAD_K * sig
-        if keep.sum() < min_count:
+        idx = np.flatnonzero(keep)
+        ak, inv_k, z_k = a.take(idx, 0), inv.take(idx), z_mm.take(idx)
+        if z_k.size < min_count:
             return None
-    norm = float(np.linalg.norm(p))
+    norm = math.sqrt(float(p @ p))
     n = p / norm
-    rms = float(np.sqrt(np.mean((z_mm[keep] - 1.0 / (a[keep] @ p)) ** 2)))
-    return Plane(n, 1.0 / norm, rms, int(keep.sum()))
+    rms = math.sqrt(float(np.square(z_k - 1.0 / (ak @ p)).sum()) / z_k.size)
+    return Plane(n, 1.0 / norm, rms, int(z_k.size))
 
 
 def _row_median(a: np.ndarray, count: np.ndarray) -> np.ndarray:

@@ -168,35 +168,64 @@ def measure_discs(bgr: np.ndarray, centres: list[tuple[float, float]], half_px: 
         # The component nearest each prediction, not the biggest: a neighbour may share the window.
         if best[i] is None or d2 < best[i][0]:
             best[i] = (d2, j, (x, y - i * s, cw, ch))
-    chosen = [b_[1] for b_ in best if b_ is not None]
-    if not chosen:
+    sel = [i for i in range(n) if best[i] is not None]
+    if not sel:
         return [None] * n
-    comp = np.zeros_like(mask)
-    cv2.drawContours(comp, [contours[j] for j in chosen], -1, 1, thickness=cv2.FILLED)
-    comp = cv2.min(comp, mask)  # 0/1, colour-passed pixels of the chosen discs only
+    # The window's background needs only its redness total; every other sum is over the chosen disc's
+    # grown support, so the rest runs on one crop per disc (a fifth of the window's pixels). A crop
+    # is centred on its disc's box and may reach past the window (zeros there): a disc's support
+    # never touches its crop's edge, so the dilation cannot leak from one crop into the next.
+    red_win = cv2.reduce(red, 1, cv2.REDUCE_SUM, dtype=cv2.CV_32S).reshape(n, s).sum(1, dtype=np.int64)
+    k = len(sel)
+    c = max(max(best[i][2][2], best[i][2][3]) for i in sel) + 2 * grow_px + 3
+    red_c = np.zeros((k * c, c), np.uint8)
+    mask_c = np.zeros((k * c, c), np.uint8)
+    origins = []
+    shifted = []
+    for j, i in enumerate(sel):
+        bx, by, bw, bh = best[i][2]
+        cx, cy = bx + bw // 2 - c // 2, by + bh // 2 - c // 2  # crop origin in window coordinates
+        origins.append((cx, cy))
+        wx0, wy0, wx1, wy1 = max(cx, 0), max(cy, 0), min(cx + c, s), min(cy + c, s)
+        rows = slice(j * c + wy0 - cy, j * c + wy1 - cy)
+        cols = slice(wx0 - cx, wx1 - cx)
+        red_c[rows, cols] = red[i * s + wy0:i * s + wy1, wx0:wx1]
+        mask_c[rows, cols] = mask[i * s + wy0:i * s + wy1, wx0:wx1]
+        shifted.append(contours[best[i][1]] - np.array([cx, i * s + cy - j * c], np.int32))
+    comp = np.zeros_like(mask_c)
+    cv2.drawContours(comp, shifted, -1, 1, thickness=cv2.FILLED)
+    comp = cv2.min(comp, mask_c)  # 0/1, colour-passed pixels of the chosen discs only
     grown = cv2.dilate(comp, _disc_kernel(grow_px))
-    g3 = grown.reshape(n, s, s)
-    g3[:, :grow_px, :] = 0
-    g3[:, -grow_px:, :] = 0
-    g3[:, :, :grow_px] = 0
-    g3[:, :, -grow_px:] = 0
+    for j, (cx, cy) in enumerate(origins):
+        # The support stops grow_px inside the window's edge, as the window's own ring does.
+        lo_x, hi_x = grow_px - cx, s - grow_px - cx
+        lo_y, hi_y = grow_px - cy, s - grow_px - cy
+        g = grown[j * c:(j + 1) * c]
+        if lo_x > 0:
+            g[:, :lo_x] = 0
+        if hi_x < c:
+            g[:, max(hi_x, 0):] = 0
+        if lo_y > 0:
+            g[:lo_y] = 0
+        if hi_y < c:
+            g[max(hi_y, 0):] = 0
     # The moments of the background-subtracted weight are linear, m(red - bg) = m(red) - bg m(1),
     # so one stack of small integer images gives them all: two matrix products with [1, x, x^2]
-    # and [1, y, y^2] make every window's sum of x^q y^p for q, p <= 2 at once.
-    rc = cv2.multiply(red, comp)
-    stack = np.empty((2 * n * s, s), np.float32)  # weights and support, as float32 for the products
-    cv2.multiply(red, grown, dst=stack[:n * s], dtype=cv2.CV_32F)
-    np.copyto(stack[n * s:], grown, casting="unsafe")
-    pw = _powers(s)
-    # Two plain 2D products (a batched matmul calls BLAS once per window and is 100x slower).
-    rows = (stack @ pw).reshape(2, n, s, 3)  # per row: sums of x^q
-    mom = (np.ascontiguousarray(np.swapaxes(rows, 2, 3)).reshape(-1, s) @ pw).reshape(2, n, 3, 3)
-    mom = mom.astype(np.float64)  # [image, window, q: x power, p: y power]
-    totals = [cv2.reduce(x, 1, cv2.REDUCE_SUM, dtype=cv2.CV_32S).reshape(n, s).sum(1, dtype=np.int64)
-              for x in (red, rc, comp)]
-    sum_red, sum_rc, n_c = (t.astype(np.float64) for t in totals)
+    # and [1, y, y^2] make every crop's sum of x^q y^p for q, p <= 2 at once.
+    rc = cv2.multiply(red_c, comp)
+    stack = np.empty((2 * k * c, c), np.float32)  # weights and support, as float32 for the products
+    cv2.multiply(red_c, grown, dst=stack[:k * c], dtype=cv2.CV_32F)
+    np.copyto(stack[k * c:], grown, casting="unsafe")
+    pw = _powers(c)
+    # Two plain 2D products (a batched matmul calls BLAS once per crop and is 100x slower).
+    rows_m = (stack @ pw).reshape(2, k, c, 3)  # per row: sums of x^q
+    mom = (np.ascontiguousarray(np.swapaxes(rows_m, 2, 3)).reshape(-1, c) @ pw).reshape(2, k, 3, 3)
+    mom = mom.astype(np.float64)  # [image, crop, q: x power, p: y power]
+    sum_rc, n_c = (cv2.reduce(x, 1, cv2.REDUCE_SUM, dtype=cv2.CV_32S).reshape(k, c).sum(1, dtype=np.int64)
+                   .astype(np.float64) for x in (rc, comp))
     m_rg, m_g = mom[0], mom[1]
     n_out = s * s - m_g[:, 0, 0]
+    sum_red = red_win[sel].astype(np.float64)
     # Background redness: the mean outside the grown disc (means, not medians: this is the hot path).
     bg = np.where(n_out >= 8, (sum_red - m_rg[:, 0, 0]) / np.maximum(n_out, 1), 0.0)
     m = m_rg - bg[:, None, None] * m_g
@@ -208,24 +237,25 @@ def measure_discs(bgr: np.ndarray, centres: list[tuple[float, float]], half_px: 
         vyy = m[:, 0, 2] / m00 - my * my
         vxy = m[:, 1, 1] / m00 - mx * my
         contrast = np.where(n_c > 0, sum_rc / np.maximum(n_c, 1), 0.0) - bg
-    half_c = (s - 1) / 2
+    half_c = (c - 1) / 2
     out: list[DiscFix | None] = [None] * n
     # Python floats from here: indexing numpy arrays element by element costs more than the maths.
     m00, mx, my, contrast = m00.tolist(), mx.tolist(), my.tolist(), contrast.tolist()
     vxx, vyy, vxy = vxx.tolist(), vyy.tolist(), vxy.tolist()
-    for i in range(n):
-        if best[i] is None or not m00[i] > 0 or not contrast[i] > 1.0:
+    edge = grow_px + 1
+    for j, i in enumerate(sel):
+        if not m00[j] > 0 or not contrast[j] > 1.0:
             continue
-        area = m00[i] / contrast[i]
-        tr, det = vxx[i] + vyy[i], vxx[i] * vyy[i] - vxy[i] * vxy[i]
+        area = m00[j] / contrast[j]
+        tr, det = vxx[j] + vyy[j], vxx[j] * vyy[j] - vxy[j] * vxy[j]
         disc = math.sqrt(max(tr * tr / 4 - det, 0.0))
         l1, l2 = tr / 2 + disc, max(tr / 2 - disc, 0.0)
         shape = math.sqrt(l2 / l1) if l1 > 0 else 0.0
         sx, sy, sw, sh = best[i][2]
-        edge = grow_px + 1
         touches = bool(sx < edge or sy < edge or sx + sw > s - edge or sy + sh > s - edge)
-        out[i] = DiscFix(mx[i] + x0[i] + half_c, my[i] + y0[i] + half_c, area, math.sqrt(max(area, 0.0) / math.pi),
-                         shape, contrast[i], touches)
+        cx, cy = origins[j]
+        out[i] = DiscFix(mx[j] + x0[i] + cx + half_c, my[j] + y0[i] + cy + half_c, area,
+                         math.sqrt(max(area, 0.0) / math.pi), shape, contrast[j], touches)
     return out
 
 

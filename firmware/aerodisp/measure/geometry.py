@@ -134,26 +134,61 @@ def pnp_pose(board_xy: np.ndarray, dots_n: np.ndarray, prev: Pose | None = None)
     return pose, err
 
 
+def homography_pose(board_xy: np.ndarray, dots_n: np.ndarray) -> Pose:
+    """A quick pose from the plane homography of the 4 dots (normalized coordinates): H ~ [r1 r2 t].
+
+    Not as exact as IPPE (no refinement), but a tenth of its cost: it is the guide that the depth
+    plane and the dots' rays then correct (pose_on_plane keeps only its rough heading and where it
+    puts the board in the image)."""
+    h = cv2.getPerspectiveTransform(np.asarray(board_xy, np.float32), np.asarray(dots_n, np.float32))
+    h1, h2, h3 = h[:, 0], h[:, 1], h[:, 2]
+    n1, n2 = math.sqrt(float(h1 @ h1)), math.sqrt(float(h2 @ h2))
+    sign = 1.0 if h3[2] > 0 else -1.0  # the board is in front of the camera
+    lam = sign * 2.0 / (n1 + n2)
+    r1 = h1 * (sign / n1)
+    r2 = h2 * (sign / n2)
+    r2 = r2 - (r2 @ r1) * r1
+    r2 /= math.sqrt(float(r2 @ r2))
+    r = np.empty((3, 3))
+    r[:, 0], r[:, 1], r[:, 2] = r1, r2, _cross(r1, r2)
+    return Pose(r, h3 * lam)
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """np.cross for two 3-vectors, without its generic-shape overhead (20 us a call)."""
+    a0, a1, a2 = a.tolist()
+    b0, b1, b2 = b.tolist()
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
 def pose_on_plane(plane: Plane, dots_n: np.ndarray, board_xy: np.ndarray, guide: Pose) -> Pose:
     """The board pose with its plane taken from the board's depth and its in-plane position and
     heading from the dots' rays cut with that plane (rigid 2D fit, no scale)."""
     ez = -plane.n  # board z points towards the camera
-    ex = guide.R[:, 0] - (guide.R[:, 0] @ ez) * ez
-    ex /= np.linalg.norm(ex)
-    ey = np.cross(ez, ex)
-    rays = np.column_stack([dots_n, np.ones(len(dots_n))])
+    gx = guide.R[:, 0]
+    ex = gx - float(gx @ ez) * ez
+    ex /= math.sqrt(float(ex @ ex))
+    ey = _cross(ez, ex)
+    rays = np.ones((len(dots_n), 3))
+    rays[:, :2] = dots_n
     q3 = rays * (plane.d_mm / (rays @ plane.n))[:, None]
-    q = np.column_stack([q3 @ ex, q3 @ ey])
-    b = np.asarray(board_xy, dtype=np.float64)
-    qc, bc = q - q.mean(0), b - b.mean(0)
-    phi = math.atan2(float((bc[:, 0] * qc[:, 1] - bc[:, 1] * qc[:, 0]).sum()), float((bc * qc).sum()))
+    # The rigid 2D fit in Python floats: four points, where numpy's per-call cost would dominate.
+    qx, qy = (q3 @ ex).tolist(), (q3 @ ey).tolist()
+    bx, by = np.asarray(board_xy, dtype=np.float64).T.tolist()
+    k = len(qx)
+    qmx, qmy, bmx, bmy = sum(qx) / k, sum(qy) / k, sum(bx) / k, sum(by) / k
+    cross = dot = 0.0
+    for i in range(k):
+        ux, uy, vx, vy = bx[i] - bmx, by[i] - bmy, qx[i] - qmx, qy[i] - qmy
+        cross += ux * vy - uy * vx
+        dot += ux * vx + uy * vy
+    phi = math.atan2(cross, dot)
     c, s = math.cos(phi), math.sin(phi)
-    rot = np.array([[c, -s], [s, c]])
-    off = q.mean(0) - rot @ b.mean(0)
+    off_x, off_y = qmx - (c * bmx - s * bmy), qmy - (s * bmx + c * bmy)
     ex2 = c * ex + s * ey
-    ey2 = np.cross(ez, ex2)
-    r = np.column_stack([ex2, ey2, ez])
-    t = off[0] * ex + off[1] * ey + float(q3.mean(0) @ ez) * ez
+    r = np.empty((3, 3))
+    r[:, 0], r[:, 1], r[:, 2] = ex2, _cross(ez, ex2), ez
+    t = off_x * ex + off_y * ey + (sum((q3 @ ez).tolist()) / k) * ez
     return Pose(r, t)
 
 

@@ -27,6 +27,7 @@ from aerodisp.measure.geometry import (
     MirroredLayoutError,
     Pose,
     board_xyz,
+    homography_pose,
     identify_dots,
     pnp_pose,
     pose_on_plane,
@@ -239,20 +240,28 @@ class Pipeline:
         dots_px = np.array([[tr.u_px, tr.v_px] for tr in self.dots], dtype=np.float64) if board_ok else None
         if board_ok:
             dots_n = self._normalize(dots_px)
-            pose, _ = pnp_pose(self.board_xy, dots_n, self.pose)
+            plane = None
             if depth is not None and cfg.board_tilt_from == "depth":
+                # The depth plane fixes tilt and distance, the dots the rest: the pose it starts from
+                # only has to place the grid on the board and give a rough heading.
+                pose = homography_pose(self.board_xy, dots_n)
                 plane = self._board_plane(depth, pose)
-                if plane is not None:
+                if plane is not None and cfg.pnp_tilt_weight > 0:
+                    pose, _ = pnp_pose(self.board_xy, dots_n, self.pose)
+            if plane is None:
+                pose, _ = pnp_pose(self.board_xy, dots_n, self.pose)
+            else:
+                if cfg.pnp_tilt_weight > 0:
                     # Two independent tilt estimates (dot perspective, depth slope): their mean.
                     n_mix = plane.n * (1 - cfg.pnp_tilt_weight) - pose.R[:, 2] * cfg.pnp_tilt_weight
                     plane.n = n_mix / np.linalg.norm(n_mix)
-                    if cfg.board_filter_alpha < 1.0:
-                        # Tilt (the noisy part) smoothed harder than the distance, whose filter must
-                        # follow the drift's acceleration: its beta is larger.
-                        sm = self.board_filter.update(plane.n[:2], t_ns * 1e-9)
-                        plane.n = np.array([sm[0], sm[1], math.sqrt(max(1.0 - sm[0] ** 2 - sm[1] ** 2, 0.5))])
-                        plane.d_mm = float(self.distance_filter.update(np.array([plane.d_mm]), t_ns * 1e-9)[0])
-                    pose = pose_on_plane(plane, dots_n, self.board_xy, pose)
+                if cfg.board_filter_alpha < 1.0:
+                    # Tilt (the noisy part) smoothed harder than the distance, whose filter must
+                    # follow the drift's acceleration: its beta is larger.
+                    sm = self.board_filter.update(plane.n[:2], t_ns * 1e-9)
+                    plane.n = np.array([sm[0], sm[1], math.sqrt(max(1.0 - sm[0] ** 2 - sm[1] ** 2, 0.5))])
+                    plane.d_mm = float(self.distance_filter.update(np.array([plane.d_mm]), t_ns * 1e-9)[0])
+                pose = pose_on_plane(plane, dots_n, self.board_xy, pose)
             reproj_px = reprojection_rms(pose, self.board_xy, dots_n) * self.cam.fx
             self.pose = pose
             if not self.board_was_ok and self.frames > 1:
