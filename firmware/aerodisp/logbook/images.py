@@ -46,6 +46,7 @@ _ORIGIN_RE = re.compile(r"^(?P<name>.*)@x0=(?P<x0>-?\d+),y0=(?P<y0>-?\d+)$")
 _BYTES_PER_PIXEL = {"bgr8": 3, "rgb8": 3, "mono8": 1, "16UC1": 2, "mono16": 2, "32FC1": 4}
 _DTYPE = {"bgr8": np.uint8, "rgb8": np.uint8, "mono8": np.uint8, "16UC1": np.uint16, "mono16": np.uint16,
           "32FC1": np.float32}
+_CHANNELS = {k: _BYTES_PER_PIXEL[k] // np.dtype(t).itemsize for k, t in _DTYPE.items()}
 
 
 def _pad4(n: int) -> int:
@@ -76,23 +77,33 @@ def encode_mosaic(t_ns: int, frame_id: str, encoding: str, img: np.ndarray, x0s:
                   w: int, h: int) -> bytearray:
     """A RawImage of the tiles img[y0:y0+h, x0:x0+w] side by side (frame_id from mosaic_frame_id), each
     tile copied once, straight from the frame into the message buffer (no intermediate mosaic, no
-    tobytes, no header + data concatenation). A float depth frame (mm) is cut into a float tile row
-    first, then cast into the buffer as 16UC1 by depth_to_16uc1's OpenCV cast."""
+    tobytes, no header + data concatenation). For "16UC1" img is depth in mm (as depth_to_16uc1 takes
+    it): cut into a tile row of its own dtype first, then cast into the buffer by the same OpenCV cast."""
     n = len(x0s)
     head = _header(t_ns, frame_id, encoding, n * w, h)
-    ch = _BYTES_PER_PIXEL[encoding] // np.dtype(_DTYPE[encoding]).itemsize
+    ch = _CHANNELS[encoding]
     shape = (h, n * w, ch) if ch > 1 else (h, n * w)
-    buf = bytearray(len(head) + int(np.prod(shape)) * np.dtype(_DTYPE[encoding]).itemsize)
+    buf = bytearray(len(head) + h * n * w * _BYTES_PER_PIXEL[encoding])
     buf[:len(head)] = head
     out = np.frombuffer(buf, dtype=_DTYPE[encoding], offset=len(head)).reshape(shape)
-    convert = encoding == "16UC1" and img.dtype != np.uint16
+    convert = encoding == "16UC1"  # 16UC1 tiles come from a depth frame in mm, whatever its dtype
+    if convert and n == 1:  # one tile (a full frame): cast straight from the frame
+        x0, y0 = x0s[0], y0s[0]
+        _depth_cast(img[y0:y0 + h, x0:x0 + w], out)
+        return buf
     dst = np.empty((h, n * w), img.dtype) if convert else out
     for k in range(n):
         x0, y0 = x0s[k], y0s[k]
         dst[:, k * w:(k + 1) * w] = img[y0:y0 + h, x0:x0 + w]
     if convert:
-        cv2.multiply(dst, float(DEPTH_UNITS_PER_MM), dst=out, dtype=cv2.CV_16U)
+        _depth_cast(dst, out)
     return buf
+
+
+def encode_image(t_ns: int, frame_id: str, encoding: str, img: np.ndarray) -> bytearray:
+    """A RawImage of a whole image (a full frame or one crop view), float depth cast to 16UC1 on the way."""
+    h, w = img.shape[:2]
+    return encode_mosaic(t_ns, frame_id, encoding, img, [0], [0], w, h)
 
 
 @dataclass(frozen=True, slots=True)
@@ -132,7 +143,7 @@ def decode_raw_image(buf: bytes) -> RawImage:
     if len(data) != n or n != step * h or encoding not in _DTYPE:
         raise ValueError(f"inconsistent RawImage: {w}x{h} step {step} encoding {encoding!r}, {len(data)} bytes")
     px = np.frombuffer(data, dtype=_DTYPE[encoding])
-    ch = _BYTES_PER_PIXEL[encoding] // np.dtype(_DTYPE[encoding]).itemsize
+    ch = _CHANNELS[encoding]
     px = px.reshape((h, w, ch) if ch > 1 else (h, w))
     return RawImage(sec * 1_000_000_000 + nsec, frame_id, w, h, encoding, step, px)
 
@@ -157,8 +168,13 @@ def crop_windows(width: int, height: int, u_px: list[float], v_px: list[float],
     w = min(size_px, width)
     h = min(size_px, height)
     cx, cy = (w - 1) / 2.0, (h - 1) / 2.0
-    x0 = [min(max(round(u - cx), 0), width - w) for u in u_px]
-    y0 = [min(max(round(v - cy), 0), height - h) for v in v_px]
+    x_hi, y_hi = width - w, height - h
+    x0 = [round(u - cx) for u in u_px]
+    y0 = [round(v - cy) for v in v_px]
+    if x0 and (min(x0) < 0 or max(x0) > x_hi):  # near an edge (rare): shift into the image
+        x0 = [min(max(x, 0), x_hi) for x in x0]
+    if y0 and (min(y0) < 0 or max(y0) > y_hi):
+        y0 = [min(max(y, 0), y_hi) for y in y0]
     return x0, y0, w, h
 
 
@@ -187,6 +203,11 @@ def depth_to_16uc1(depth_mm: np.ndarray) -> np.ndarray:
     above 13107 mm -> 65535) in one pass, 4x cheaper than the numpy equivalent on a full frame.
     0 stays 0 (no depth); frames carry 0, never NaN, where there is no depth (capture.base.Frame)."""
     return cv2.multiply(depth_mm, float(DEPTH_UNITS_PER_MM), dtype=cv2.CV_16U)
+
+
+def _depth_cast(depth_mm: np.ndarray, out: np.ndarray) -> None:
+    """depth_to_16uc1 into `out` (a contiguous view of a message buffer)."""
+    cv2.multiply(depth_mm, float(DEPTH_UNITS_PER_MM), dst=out, dtype=cv2.CV_16U)
 
 
 def depth_from_16uc1(px: np.ndarray) -> np.ndarray:

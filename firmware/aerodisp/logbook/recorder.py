@@ -304,10 +304,8 @@ class Recorder:
         return spec
 
     def _write_image(self, topic: str, depth: bool, t_ns: int, seq: int, frame_id: str, px: Any) -> None:
-        enc = "16UC1" if depth else "bgr8"
-        if depth:
-            px = images.depth_to_16uc1(px)
-        self._seg.file.write(self._img_spec(topic, depth), t_ns, images.encode_raw_image(t_ns, frame_id, enc, px), seq)
+        data = images.encode_image(t_ns, frame_id, "16UC1" if depth else "bgr8", px)
+        self._seg.file.write(self._img_spec(topic, depth), t_ns, data, seq)
         self._messages += 1
 
     def _write_frame(self, frame: Frame, meas: messages.Measurement) -> None:
