@@ -7,8 +7,9 @@ logger_cpu_ms_per_s: CPU of the writer thread (time.thread_time in that thread, 
     logging work: crops, encoding, zstd-1, CRC, sha256, write, fsync) per second of data.
 logger_process_cpu_ms_per_s: the whole process (adds the synthetic producer), for comparison.
 logger_mb_per_s: bytes written to disk per second of data (MB = 1e6 bytes).
-logger_zstd_floor_ms_per_s: CPU of zstd-1 + CRC32 + sha256 alone over the same chunks, measured right
-    after each trial: the part no Python change can remove, and a gauge of how loaded the machine was.
+logger_zstd_floor_ms_per_s: CPU of zstd-1 + CRC32 (the writer's, ISA-L: mcap_shims.crc32) + sha256 alone
+    over the same chunks, measured right after each trial: the part no Python change can remove, and a
+    gauge of how loaded the machine was.
 
 Three trials of 5 s; the CPU figures are the minimum over the trials (on a shared 2-core machine
 other processes only ever add to a thread's CPU time, through cache and core contention), the
@@ -21,7 +22,6 @@ import hashlib
 import shutil
 import tempfile
 import time
-import zlib
 from dataclasses import replace
 from pathlib import Path
 
@@ -30,6 +30,7 @@ from mcap.records import Chunk
 from mcap.stream_reader import StreamReader
 
 from aerodisp.config import LogbookConfig
+from aerodisp.logbook import mcap_shims
 from aerodisp.logbook.recorder import Recorder
 from aerodisp.logbook.synth import Workload, feed, session
 
@@ -47,7 +48,7 @@ def _floor_ms(d: Path, data_s: float) -> float:
     t0 = time.thread_time()
     for x in raw:
         hashlib.sha256(cctx.compress(x))
-        zlib.crc32(x)
+        mcap_shims.crc32(x)
     return (time.thread_time() - t0) * 1000 / data_s
 
 

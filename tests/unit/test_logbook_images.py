@@ -120,3 +120,26 @@ def test_crops_in_the_log_remeasure_to_the_full_image_centre(tmp_path, layout):
         dx0, dy0, dpx = crops[(k, "depth")]
         assert dpx.shape == (32, 32) and (dx0, dy0, 32, 32) == images.crop_window(640, 400, u, v, 32)
         assert np.all(images.depth_from_16uc1(dpx) == 750.0)
+
+
+def test_direct_buffer_encoders_write_what_the_reference_path_writes():
+    """encode_mosaic / encode_image copy (or cast) straight into the message buffer: the bytes must be
+    those of tiles concatenated, depth cast by depth_to_16uc1, then encode_raw_image."""
+    wl = Workload(n_targets=8, seed=4)
+    rgb, depth = wl.rgb_pool[1], wl.depth_pool[1]
+    u = [c[0] + 0.37 for c in wl.centres] + [3.0]  # the last one at the border: shifted window
+    v = [c[1] - 0.21 for c in wl.centres] + [398.0]
+    names = wl.names + ["edge"]
+    for img, size, enc in ((rgb, 64, "bgr8"), (depth, 32, "16UC1"), (depth.astype(np.uint16), 32, "16UC1")):
+        x0s, y0s, w, h = images.crop_windows(img.shape[1], img.shape[0], u, v, size)
+        assert min(x0s) == 0 and max(y0s) == img.shape[0] - h
+        fid = images.mosaic_frame_id(names, x0s, y0s)
+        tiles_ = np.concatenate([img[y0:y0 + h, x0:x0 + w] for x0, y0 in zip(x0s, y0s, strict=True)], axis=1)
+        ref_px = images.depth_to_16uc1(tiles_) if enc == "16UC1" else tiles_
+        got = images.encode_mosaic(123_456_789_012, fid, enc, img, x0s, y0s, w, h)
+        assert bytes(got) == images.encode_raw_image(123_456_789_012, fid, enc, ref_px)
+        full = images.encode_image(5, "full@x0=0,y0=0", enc, img)
+        full_px = images.depth_to_16uc1(img) if enc == "16UC1" else img
+        assert bytes(full) == images.encode_raw_image(5, "full@x0=0,y0=0", enc, full_px)
+        dec = images.decode_raw_image(bytes(full))
+        assert (dec.width, dec.height) == (640, 400) and np.array_equal(dec.pixels, full_px)

@@ -30,9 +30,9 @@ from importlib.metadata import PackageNotFoundError, version
 import zstandard
 
 try:
-    from isal.isal_zlib import crc32 as _fast_crc32
+    from isal.isal_zlib import crc32
 except ImportError:  # the pinned dependency is missing: zlib's CRC, same values, slower
-    _fast_crc32 = zlib.crc32
+    crc32 = zlib.crc32
 
 PINNED_MCAP = "1.6.0"
 MCAP_DEFAULT_LEVEL = 3
@@ -64,7 +64,7 @@ class _LevelledZstd:
 class _FastCrcZlib:
     """Stands in for the `zlib` module inside mcap.writer: crc32 from ISA-L, anything else zlib's."""
 
-    crc32 = staticmethod(_fast_crc32)
+    crc32 = staticmethod(crc32)
 
     def __getattr__(self, name: str):
         return getattr(zlib, name)
