@@ -44,3 +44,20 @@ def test_byte_identical_to_the_catalogue_encoder(rec):
 
 def test_every_catalogue_type_is_covered():
     assert {type(r) for r in _samples()} >= set(messages.CATALOGUE)
+
+
+def test_infinity_is_refused_like_the_catalogue_encoder():
+    rec = messages.TimeSyncSample(1, 2, 3, 4, math.inf)
+    with pytest.raises(ValueError):
+        messages.encode_json(rec)
+    with pytest.raises(ValueError):
+        fastjson.encode_json(rec)
+
+
+def test_direct_text_path_is_the_one_taken_for_catalogue_records():
+    for rec in _samples():
+        if type(rec) is messages.Event and not isinstance(rec.text, str):
+            continue  # wrong type at runtime: the dict path decides
+        if type(rec) is messages.TimeSyncSample and rec.t_mono_ns != rec.t_mono_ns:
+            continue
+        assert fastjson._tany(rec).encode() == messages.encode_json(rec)
