@@ -87,52 +87,55 @@ def fit_plane_inverse_depth(xn: np.ndarray, yn: np.ndarray, z_mm: np.ndarray, mi
 def _row_median(a: np.ndarray, count: np.ndarray) -> np.ndarray:
     """Median of the first `count` values of each row once sorted (invalid entries are +inf)."""
     if count.size and (count == count[0]).all() and count[0] > 0:
-        # The usual case (as many valid values in every patch): a partial sort is enough.
+        # As many valid values in every patch: a partial sort is enough.
         lo_k, hi_k = (int(count[0]) - 1) // 2, int(count[0]) // 2
         part = np.partition(a, [lo_k, hi_k], axis=1)
         return 0.5 * (part[:, lo_k].astype(np.float64) + part[:, hi_k])
     srt = np.sort(a, axis=1)
-    lo = np.clip((count - 1) // 2, 0, a.shape[1] - 1)
-    hi = np.clip(count // 2, 0, a.shape[1] - 1)
+    lo = np.maximum((count - 1) // 2, 0)  # count <= the row length, so count // 2 is inside it
+    hi = count // 2
     r = np.arange(a.shape[0])
     med = 0.5 * (srt[r, lo].astype(np.float64) + srt[r, hi])
     return np.where(count > 0, med, np.nan)
 
 
-def patch_depths(depth_mm: np.ndarray, centres: list[tuple[float, float]], half_px: int, min_valid_frac: float,
-                 stride: int = 3) -> list[PatchDepth]:
-    """`patch_depth` for several patches of one size at once, every `stride`-th pixel (stereo depth is
-    correlated over several pixels, so the skipped ones carry little extra information).
+def patch_depths(depth_mm: np.ndarray, centres: list[tuple[float, float]], half_px: int | list[int],
+                 min_valid_frac: float, stride: int = 3) -> list[PatchDepth]:
+    """`patch_depth` for several patches at once (one half size for all, or one each), every
+    `stride`-th pixel (stereo depth is correlated over several pixels, so the skipped ones carry
+    little extra information).
 
     Robust mean per patch: the mean of the values within MAD_K robust sigmas (1.4826 MAD) of the
-    median, which holds with a third of the patch on another surface."""
+    median, which holds with a third of the patch on another surface. Patches of every size share
+    one array (a smaller one padded with invalid entries): numpy's per-call cost, not the few
+    hundred values per patch, is what this costs."""
     h, w = depth_mm.shape
-    m = 2 * half_px + 1
-    k = len(range(0, m, stride))
-    stack = np.zeros((len(centres), k, k), np.float32)
-    for i, (u, v) in enumerate(centres):
-        iu, iv = int(round(u)) - half_px, int(round(v)) - half_px
-        x0, y0 = max(iu, 0), max(iv, 0)
-        x1, y1 = min(iu + m, w), min(iv + m, h)
-        if x1 <= x0 or y1 <= y0:
-            continue
-        # Keep the sampling grid anchored at the patch's corner when the image edge cuts it.
-        ox, oy = (-(iu - x0)) % stride if iu < 0 else 0, (-(iv - y0)) % stride if iv < 0 else 0
-        sub = depth_mm[y0 + oy:y1:stride, x0 + ox:x1:stride]
-        sx, sy = (x0 + ox - iu) // stride, (y0 + oy - iv) // stride
-        stack[i, sy:sy + sub.shape[0], sx:sx + sub.shape[1]] = sub
-    vals = stack.reshape(len(centres), -1)
-    valid = vals > 0
-    count = valid.sum(1)
-    frac = count / vals.shape[1]
-    centre = _row_median(np.where(valid, vals, np.inf), count)
+    n = len(centres)
+    halves = np.full(n, half_px) if isinstance(half_px, int) else np.asarray(half_px)
+    sides = (2 * halves) // stride + 1
+    k = int(sides.max(initial=1))
+    # One gather for every patch: sample j of a patch is at its corner + stride j, anchored at the
+    # corner even where the image edge cuts it; samples off the image or past a smaller patch's side
+    # are invalid (+inf: they sort last, and no deviation from them passes the band).
+    uv = np.rint(np.asarray(centres, np.float64).reshape(n, 2)).astype(np.intp) - halves[:, None]
+    steps = np.arange(k) * stride
+    cols, rows = uv[:, :1] + steps, uv[:, 1:] + steps
+    ok_c = (cols >= 0) & (cols < w) & (steps < sides[:, None] * stride)
+    ok_r = (rows >= 0) & (rows < h) & (steps < sides[:, None] * stride)
+    flat = np.minimum(np.maximum(rows, 0), h - 1)[:, :, None] * w + np.minimum(np.maximum(cols, 0), w - 1)[:, None, :]
+    vals = depth_mm.ravel().take(flat).reshape(n, k * k)
+    ok = (ok_r[:, :, None] & ok_c[:, None, :]).reshape(n, k * k)
+    vals = np.where(ok & (vals > 0), vals, np.float32(np.inf))
+    count = np.count_nonzero(vals < np.inf, axis=1)
+    frac = count / np.square(sides.astype(np.float64))
+    centre = _row_median(vals, count)
     dev = np.abs(vals - centre[:, None])
-    sig = 1.4826 * _row_median(np.where(valid, dev, np.inf), count)
-    keep = valid & (dev <= MAD_K * np.maximum(sig, 1e-3)[:, None])
-    n_k = keep.sum(1)
+    sig = 1.4826 * _row_median(dev, count)
+    keep = dev <= MAD_K * np.maximum(sig, 1e-3)[:, None]
+    n_k = np.count_nonzero(keep, axis=1)
     centre = np.where(n_k > 0, np.where(keep, vals, 0.0).sum(1, dtype=np.float64) / np.maximum(n_k, 1), centre)
     out = []
-    for i in range(len(centres)):
-        ok = frac[i] >= min_valid_frac and count[i] >= 3 and np.isfinite(centre[i])
-        out.append(PatchDepth(float(centre[i]) if ok else None, float(frac[i])))
+    for f, n_v, z in zip(frac.tolist(), count.tolist(), centre.tolist(), strict=True):
+        ok = f >= min_valid_frac and n_v >= 3 and math.isfinite(z)
+        out.append(PatchDepth(z if ok else None, f))
     return out

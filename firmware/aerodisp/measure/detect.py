@@ -15,7 +15,9 @@ tests/unit/test_measure_detect.py, which measures it.
 
 from __future__ import annotations
 
+import functools
 import math
+import threading
 from dataclasses import dataclass
 
 import cv2
@@ -48,25 +50,69 @@ class ColourPass:
     def mask(self, bgr: np.ndarray) -> np.ndarray:
         return self.mask_channels(*cv2.split(bgr))[0]
 
-    def mask_channels(self, b: np.ndarray, g: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def mask_channels(self, b: np.ndarray, g: np.ndarray, r: np.ndarray,
+                      work: Workspace | None = None) -> tuple[np.ndarray, np.ndarray]:
         """The same HSV test evaluated from its definition on integer channels, and the redness.
 
         Hue within +-h of red means R is the maximum (V = R) and 60 |G - B| / (R - min) <= h;
         S >= s_min means 255 (R - min) >= s_min R; V >= v_min means R >= v_min. Red wraps at hue 0,
-        which |G - B| covers on both sides. No conversion to HSV, no division: about ten times
-        faster than cvtColor on these windows. Returns (mask 0/255, redness R - max(G, B) >= 0).
+        which |G - B| covers on both sides. No conversion to HSV, no division: S and the hue test
+        are two thresholds on R - min, so one comparison with their maximum does both.
+        Returns (mask 0/255, redness R - max(G, B) >= 0), in `work`'s buffers when given (OpenCV
+        allocating its outputs costs more than the arithmetic on windows this small).
         """
-        mx_gb = cv2.max(g, b)
-        chroma = cv2.subtract(r, cv2.min(g, b))
-        red = cv2.subtract(r, mx_gb)
-        ok = cv2.compare(r, mx_gb, cv2.CMP_GE)
-        ok = cv2.bitwise_and(ok, cv2.compare(r, float(self.val_min), cv2.CMP_GE))
-        ok = cv2.bitwise_and(ok, cv2.compare(chroma, cv2.multiply(r, 1.0, scale=self.sat_min / 255.0),
-                                             cv2.CMP_GE))
-        hue_scale = 60.0 / max(self.hue_red_max_deg, 1e-3)
-        ok = cv2.bitwise_and(ok, cv2.compare(cv2.multiply(cv2.absdiff(g, b), 1.0, scale=hue_scale), chroma,
-                                             cv2.CMP_LE))
+        wk = work or Workspace()
+        shape = r.shape
+        mx_gb = cv2.max(g, b, dst=wk.get("mx", shape))
+        mn_gb = cv2.min(g, b, dst=wk.get("mn", shape))
+        red = cv2.subtract(r, mx_gb, dst=wk.get("red", shape))
+        chroma = cv2.subtract(r, mn_gb, dst=wk.get("chroma", shape))
+        thr = cv2.multiply(r, 1.0, scale=self.sat_min / 255.0, dst=wk.get("t1", shape))
+        dgb = cv2.subtract(mx_gb, mn_gb, dst=wk.get("t2", shape))  # |G - B|
+        thr_h = cv2.multiply(dgb, 1.0, scale=60.0 / max(self.hue_red_max_deg, 1e-3), dst=dgb)
+        thr = cv2.max(thr, thr_h, dst=thr)
+        ok = cv2.compare(chroma, thr, cv2.CMP_GE, dst=wk.get("ok", shape))
+        if self.val_min > 0:
+            ok = cv2.bitwise_and(ok, cv2.compare(r, float(self.val_min), cv2.CMP_GE, dst=thr), dst=ok)
+        if not _r_max_implied(self.hue_red_max_deg, self.sat_min, self.val_min):
+            ok = cv2.bitwise_and(ok, cv2.compare(r, mx_gb, cv2.CMP_GE, dst=thr), dst=ok)
         return ok, red
+
+
+@functools.cache
+def _r_max_implied(hue_red_max_deg: float, sat_min: int, val_min: int) -> bool:
+    """Whether R >= max(G, B) follows from the other tests, so need not be evaluated: when the hue
+    threshold is at least |G - B| (h <= 60 deg) and the S/V threshold at least 1 wherever V passes,
+    R < max(G, B) leaves R - min below one of them. Thresholds rounded as cv2.multiply rounds."""
+    levels = np.arange(256, dtype=np.uint8)
+    thr_s = cv2.multiply(levels, 1.0, scale=sat_min / 255.0).ravel()[val_min:]
+    thr_h = cv2.multiply(levels, 1.0, scale=60.0 / max(hue_red_max_deg, 1e-3)).ravel()
+    return bool((thr_h >= levels).all() and thr_s.size and thr_s.min() >= 1)
+
+
+class Workspace:
+    """Named scratch arrays reused from frame to frame: one growing byte buffer per name, viewed at
+    the shape needed. Not shared between threads (each measuring thread has its own)."""
+
+    def __init__(self) -> None:
+        self._raw: dict[str, np.ndarray] = {}
+
+    def get(self, name: str, shape: tuple[int, ...], dtype: type = np.uint8) -> np.ndarray:
+        size = math.prod(shape) * np.dtype(dtype).itemsize
+        raw = self._raw.get(name)
+        if raw is None or raw.size < size:
+            raw = self._raw[name] = np.empty(max(size, 2 * (0 if raw is None else raw.size)), np.uint8)
+        return raw[:size].view(dtype).reshape(shape)
+
+
+_LOCAL = threading.local()
+
+
+def _workspace() -> Workspace:
+    wk = getattr(_LOCAL, "work", None)
+    if wk is None:
+        wk = _LOCAL.work = Workspace()
+    return wk
 
 
 @dataclass(slots=True)
@@ -146,11 +192,13 @@ def measure_discs(bgr: np.ndarray, centres: list[tuple[float, float]], half_px: 
         return [None] * n
     x0 = [min(max(int(u) - half_px, 0), w - s) for u, _ in centres]
     y0 = [min(max(int(v) - half_px, 0), h - s) for _, v in centres]
-    mos = np.empty((n * s, s, 3), np.uint8)
+    wk = _workspace()
+    mos = wk.get("mos", (n * s, s, 3))
     for i in range(n):
         mos[i * s:(i + 1) * s] = bgr[y0[i]:y0[i] + s, x0[i]:x0[i] + s]
-    ch_b, ch_g, ch_r = cv2.split(mos)
-    mask, red = cp.mask_channels(ch_b, ch_g, ch_r)
+    planes = [wk.get(name, (n * s, s)) for name in ("b", "g", "r")]
+    cv2.split(mos, planes)
+    mask, red = cp.mask_channels(*planes, work=wk)
     m3 = mask.reshape(n, s, s)
     m3[:, 0, :] = 0
     m3[:, -1, :] = 0
@@ -173,47 +221,36 @@ def measure_discs(bgr: np.ndarray, centres: list[tuple[float, float]], half_px: 
         return [None] * n
     # The window's background needs only its redness total; every other sum is over the chosen disc's
     # grown support, so the rest runs on one crop per disc (a fifth of the window's pixels). A crop
-    # is centred on its disc's box and may reach past the window (zeros there): a disc's support
-    # never touches its crop's edge, so the dilation cannot leak from one crop into the next.
-    red_win = cv2.reduce(red, 1, cv2.REDUCE_SUM, dtype=cv2.CV_32S).reshape(n, s).sum(1, dtype=np.int64)
+    # is centred on its disc's box with a margin wider than the growth, so the dilation cannot leak
+    # from one crop into the next.
+    red_win = cv2.reduce(red, 1, cv2.REDUCE_SUM, dst=wk.get("rsum", (n * s, 1), np.int32),
+                         dtype=cv2.CV_32S).reshape(n, s).sum(1, dtype=np.int64)
     k = len(sel)
     c = max(max(best[i][2][2], best[i][2][3]) for i in sel) + 2 * grow_px + 3
-    red_c = np.zeros((k * c, c), np.uint8)
-    mask_c = np.zeros((k * c, c), np.uint8)
-    origins = []
-    shifted = []
-    for j, i in enumerate(sel):
-        bx, by, bw, bh = best[i][2]
-        cx, cy = bx + bw // 2 - c // 2, by + bh // 2 - c // 2  # crop origin in window coordinates
-        origins.append((cx, cy))
-        wx0, wy0, wx1, wy1 = max(cx, 0), max(cy, 0), min(cx + c, s), min(cy + c, s)
-        rows = slice(j * c + wy0 - cy, j * c + wy1 - cy)
-        cols = slice(wx0 - cx, wx1 - cx)
-        red_c[rows, cols] = red[i * s + wy0:i * s + wy1, wx0:wx1]
-        mask_c[rows, cols] = mask[i * s + wy0:i * s + wy1, wx0:wx1]
-        shifted.append(contours[best[i][1]] - np.array([cx, i * s + cy - j * c], np.int32))
-    comp = np.zeros_like(mask_c)
-    cv2.drawContours(comp, shifted, -1, 1, thickness=cv2.FILLED)
-    comp = cv2.min(comp, mask_c)  # 0/1, colour-passed pixels of the chosen discs only
-    grown = cv2.dilate(comp, _disc_kernel(grow_px))
-    for j, (cx, cy) in enumerate(origins):
-        # The support stops grow_px inside the window's edge, as the window's own ring does.
-        lo_x, hi_x = grow_px - cx, s - grow_px - cx
-        lo_y, hi_y = grow_px - cy, s - grow_px - cy
-        g = grown[j * c:(j + 1) * c]
-        if lo_x > 0:
-            g[:, :lo_x] = 0
-        if hi_x < c:
-            g[:, max(hi_x, 0):] = 0
-        if lo_y > 0:
-            g[:lo_y] = 0
-        if hi_y < c:
-            g[max(hi_y, 0):] = 0
+    comp_w = wk.get("comp_w", (n * s, s))
+    comp_w.fill(0)
+    cv2.drawContours(comp_w, [contours[best[i][1]] for i in sel], -1, 1, thickness=cv2.FILLED)
+    comp_w = cv2.min(comp_w, mask, dst=comp_w)  # 0/1, colour-passed pixels of the chosen discs only
+    box = np.array([best[i][2] for i in sel])
+    ar = np.arange(c)
+    xs = (box[:, 0] + box[:, 2] // 2 - c // 2)[:, None] + ar  # crop pixels in window coordinates
+    ys = (box[:, 1] + box[:, 3] // 2 - c // 2)[:, None] + ar
+    # Past the window's edge the clipped index lands on its cleared ring: no disc pixels there.
+    flat = ((np.array(sel) * (s * s))[:, None, None] + np.clip(ys, 0, s - 1)[:, :, None] * s
+            + np.clip(xs, 0, s - 1)[:, None, :])
+    red_c = red.ravel().take(flat.ravel(), out=wk.get("red_c", (k * c * c,))).reshape(k * c, c)
+    comp = comp_w.ravel().take(flat.ravel(), out=wk.get("comp_c", (k * c * c,))).reshape(k * c, c)
+    grown = cv2.dilate(comp, _disc_kernel(grow_px), dst=wk.get("grown", (k * c, c)))
+    # The support stops grow_px inside the window's edge, as the window's own ring does.
+    in_x = (xs >= grow_px) & (xs < s - grow_px)
+    in_y = (ys >= grow_px) & (ys < s - grow_px)
+    if not (in_x.all() and in_y.all()):
+        grown *= (in_y[:, :, None] & in_x[:, None, :]).reshape(k * c, c)
     # The moments of the background-subtracted weight are linear, m(red - bg) = m(red) - bg m(1),
     # so one stack of small integer images gives them all: two matrix products with [1, x, x^2]
     # and [1, y, y^2] make every crop's sum of x^q y^p for q, p <= 2 at once.
-    rc = cv2.multiply(red_c, comp)
-    stack = np.empty((2 * k * c, c), np.float32)  # weights and support, as float32 for the products
+    rc = cv2.multiply(red_c, comp, dst=wk.get("rc", (k * c, c)))
+    stack = wk.get("stack", (2 * k * c, c), np.float32)  # weights and support, float32 for the products
     cv2.multiply(red_c, grown, dst=stack[:k * c], dtype=cv2.CV_32F)
     np.copyto(stack[k * c:], grown, casting="unsafe")
     pw = _powers(c)
@@ -221,8 +258,10 @@ def measure_discs(bgr: np.ndarray, centres: list[tuple[float, float]], half_px: 
     rows_m = (stack @ pw).reshape(2, k, c, 3)  # per row: sums of x^q
     mom = (np.ascontiguousarray(np.swapaxes(rows_m, 2, 3)).reshape(-1, c) @ pw).reshape(2, k, 3, 3)
     mom = mom.astype(np.float64)  # [image, crop, q: x power, p: y power]
-    sum_rc, n_c = (cv2.reduce(x, 1, cv2.REDUCE_SUM, dtype=cv2.CV_32S).reshape(k, c).sum(1, dtype=np.int64)
-                   .astype(np.float64) for x in (rc, comp))
+    sums = wk.get("csum", (k * c, 2), np.int32)
+    cv2.reduce(rc, 1, cv2.REDUCE_SUM, dst=sums[:, :1], dtype=cv2.CV_32S)
+    cv2.reduce(comp, 1, cv2.REDUCE_SUM, dst=sums[:, 1:], dtype=cv2.CV_32S)
+    sum_rc, n_c = sums.reshape(k, c, 2).sum(1, dtype=np.int64).astype(np.float64).T
     m_rg, m_g = mom[0], mom[1]
     n_out = s * s - m_g[:, 0, 0]
     sum_red = red_win[sel].astype(np.float64)
@@ -242,6 +281,7 @@ def measure_discs(bgr: np.ndarray, centres: list[tuple[float, float]], half_px: 
     # Python floats from here: indexing numpy arrays element by element costs more than the maths.
     m00, mx, my, contrast = m00.tolist(), mx.tolist(), my.tolist(), contrast.tolist()
     vxx, vyy, vxy = vxx.tolist(), vyy.tolist(), vxy.tolist()
+    cx0, cy0 = xs[:, 0].tolist(), ys[:, 0].tolist()
     edge = grow_px + 1
     for j, i in enumerate(sel):
         if not m00[j] > 0 or not contrast[j] > 1.0:
@@ -253,8 +293,7 @@ def measure_discs(bgr: np.ndarray, centres: list[tuple[float, float]], half_px: 
         shape = math.sqrt(l2 / l1) if l1 > 0 else 0.0
         sx, sy, sw, sh = best[i][2]
         touches = bool(sx < edge or sy < edge or sx + sw > s - edge or sy + sh > s - edge)
-        cx, cy = origins[j]
-        out[i] = DiscFix(mx[j] + x0[i] + cx + half_c, my[j] + y0[i] + cy + half_c, area,
+        out[i] = DiscFix(mx[j] + x0[i] + cx0[j] + half_c, my[j] + y0[i] + cy0[j] + half_c, area,
                          math.sqrt(max(area, 0.0) / math.pi), shape, contrast[j], touches)
     return out
 

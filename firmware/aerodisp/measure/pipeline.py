@@ -40,6 +40,8 @@ from aerodisp.messages import LOCK_LOST, SEV_INFO, SEV_WARNING, Event, Measureme
 
 ACQUIRE_GATE_DIAM = 3.0  # near_px: the nearest disc within this many diameters is the target
 EXCLUSIVE_FRAC = 0.6  # a fix this close (in diameters) to another target's fix belongs to that one
+GRID_REFRESH_FRAMES = 8  # the board's depth grid is re-projected this often (it moves with the dots between)
+GRID_MAX_SHIFT_PX = 12  # or sooner, once the dots moved this far since
 
 
 def _quad_order(board_xy: np.ndarray) -> np.ndarray:
@@ -83,6 +85,7 @@ class Pipeline:
         self.origin_dlt: list[float | None] = [None, None, None]  # reference's apparent x, y and board depth
         self.height_mm: list[float | None] = [None] * len(self.rois)  # last absolute board z per ROI
         self._norm_map: np.ndarray | None = None
+        self._grid_cache: tuple[np.ndarray, np.ndarray, np.ndarray, int] | None = None
         self._events: list[Event] = []
         self.frames = 0
         self.locked_frames = [0] * len(self.rois)
@@ -215,10 +218,24 @@ class Pipeline:
                 ok = False
         return ok
 
-    def _board_plane(self, depth: np.ndarray, pose: Pose):
+    def _grid_px(self, pose: Pose, dots_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Integer pixels of the board's depth grid. Projected afresh every GRID_REFRESH_FRAMES frames
+        and otherwise moved with the dots: the grid only chooses which deck pixels are sampled, and
+        the plane is fitted to this frame's depth at them through their own rays, so it does not lag."""
+        c = dots_px.mean(0)
+        cache = self._grid_cache
+        if cache is not None and self.frames - cache[3] < GRID_REFRESH_FRAMES:
+            du, dv = np.rint(c - cache[2]).astype(np.intp).tolist()
+            if abs(du) <= GRID_MAX_SHIFT_PX and abs(dv) <= GRID_MAX_SHIFT_PX:
+                return cache[0] + du, cache[1] + dv
         px = self._project(pose, self.grid)
         iu = np.rint(px[:, 0]).astype(np.intp)
         iv = np.rint(px[:, 1]).astype(np.intp)
+        self._grid_cache = (iu, iv, c, self.frames)
+        return iu, iv
+
+    def _board_plane(self, depth: np.ndarray, pose: Pose, dots_px: np.ndarray):
+        iu, iv = self._grid_px(pose, dots_px)
         inside = (iu >= 0) & (iu < depth.shape[1]) & (iv >= 0) & (iv < depth.shape[0])
         iu, iv = iu[inside], iv[inside]
         z = depth[iv, iu].astype(np.float64)
@@ -245,7 +262,7 @@ class Pipeline:
                 # The depth plane fixes tilt and distance, the dots the rest: the pose it starts from
                 # only has to place the grid on the board and give a rough heading.
                 pose = homography_pose(self.board_xy, dots_n)
-                plane = self._board_plane(depth, pose)
+                plane = self._board_plane(depth, pose, dots_px)
                 if plane is not None and cfg.pnp_tilt_weight > 0:
                     pose, _ = pnp_pose(self.board_xy, dots_n, self.pose)
             if plane is None:
@@ -269,6 +286,8 @@ class Pipeline:
         elif self.board_was_ok:
             self._event(t_ns, SEV_WARNING, "reference board lost: no displacement until it is regained")
         self.board_was_ok = board_ok
+        if not board_ok:
+            self._grid_cache = None
 
         samples = self._track_rois(img, t_ns, pose, pre)
         if board_ok and pose is not None:
@@ -333,24 +352,18 @@ class Pipeline:
 
     def _roi_depths(self, idx: list[int], samples: list[TargetSample], depth: np.ndarray | None,
                     pose: Pose) -> dict[int, tuple[float | None, float | None]]:
-        """Patch depth of each ROI in `idx`: patches of equal pixel size measured together."""
+        """Patch depth of each ROI in `idx`, all measured in one batch."""
         if depth is None:
             return {i: (None, None) for i in idx}
         pts = np.array([self.rois[i].board_pt_mm if self.rois[i].board_pt_mm is not None else
                         np.zeros(3) for i in idx])
         z_guess = pose.to_cam(pts)[:, 2]
-        groups: dict[int, list[int]] = {}
-        for i, zg in zip(idx, z_guess.tolist(), strict=True):
-            # Patch sides rounded to 4 px, so that targets at similar range share one batch.
-            half = max(2, 2 * int(round(0.25 * self.patch_mm[i] * self._px_per_mm(zg))))
-            groups.setdefault(half, []).append(i)
-        out: dict[int, tuple[float | None, float | None]] = {}
-        for half, members in groups.items():
-            pds = patch_depths(depth, [(samples[i].u_px, samples[i].v_px) for i in members], half,
-                               self.cfg.depth_min_valid_frac)
-            for i, pd in zip(members, pds, strict=True):
-                out[i] = (pd.z_mm, pd.valid_frac)
-        return out
+        # Patch sides rounded to 4 px (a patch's size need not follow every mm of range).
+        halves = [max(2, 2 * int(round(0.25 * self.patch_mm[i] * self._px_per_mm(zg))))
+                  for i, zg in zip(idx, z_guess.tolist(), strict=True)]
+        pds = patch_depths(depth, [(samples[i].u_px, samples[i].v_px) for i in idx], halves,
+                           self.cfg.depth_min_valid_frac)
+        return {i: (pd.z_mm, pd.valid_frac) for i, pd in zip(idx, pds, strict=True)}
 
     def _set_disp(self, i: int, s: TargetSample, xyz: tuple[float | None, float | None, float | None]) -> None:
         o = self.origin[i]
