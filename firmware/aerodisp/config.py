@@ -213,6 +213,8 @@ class MavlinkConfig:
     global_position_hz: float = field(default=5.0, metadata=rng(0.0, 400.0))  # GLOBAL_POSITION_INT
     system_time_hz: float = field(default=1.0, metadata=rng(0.0, 50.0))  # SYSTEM_TIME (UTC)
     timesync_hz: float = field(default=5.0, metadata=rng(0.1, 50.0))
+    timesync_fast_s: float = field(default=30.0, metadata=rng(0.0, 3600.0))  # at timesync_hz after (re)sync
+    timesync_steady_hz: float = field(default=2.0, metadata=rng(0.1, 50.0))  # then: saves radio bytes
     stale_after_s: float = field(default=0.5, metadata=rng(0.01, 10.0))
     link_timeout_s: float = field(default=3.0, metadata=rng(0.5, 60.0))
     reconnect_max_s: float = field(default=8.0, metadata=rng(0.1, 120.0))  # backoff cap

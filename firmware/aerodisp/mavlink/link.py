@@ -79,6 +79,8 @@ class AutopilotLink:
         self.transport = make_transport(cfg.autopilot)
         self.parser = MavParser()
         self.timesync = TimeSync()
+        self._synced_since_ns: int | None = None
+        self._last_timesync_ns = 0
         self.tagger = Tagger(cfg.stale_after_s)
         self.rates = RateMeter()
         self.requester = StreamRequester(cfg.streams_hz())
@@ -327,8 +329,20 @@ class AutopilotLink:
                                  0, 0, mavlink2.MAV_STATE_ACTIVE)
 
     def _send_timesync(self, t: int) -> None:
-        if self.autopilot_sysid is not None:
-            self._mav.timesync_send(0, self.timesync.request(now_ns()))
+        """TIMESYNC at timesync_hz until the estimate has held for timesync_fast_s, then at
+        timesync_steady_hz: ArduPilot forwards these requests to the ground link too, where every
+        byte is radio bandwidth (about 28 B per request)."""
+        if self.autopilot_sysid is None:
+            return
+        if not self.timesync.synced:
+            self._synced_since_ns = None
+        elif self._synced_since_ns is None:
+            self._synced_since_ns = t
+        steady = self._synced_since_ns is not None and t - self._synced_since_ns > self.cfg.timesync_fast_s * 1e9
+        if steady and t - self._last_timesync_ns < 1e9 / self.cfg.timesync_steady_hz:
+            return
+        self._last_timesync_ns = t
+        self._mav.timesync_send(0, self.timesync.request(now_ns()))
 
     def _request_streams(self, t: int) -> None:
         if self.autopilot_sysid is not None and self._state == "up":
