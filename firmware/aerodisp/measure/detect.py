@@ -221,31 +221,42 @@ def measure_discs(bgr: np.ndarray, centres: list[tuple[float, float]], half_px: 
         return [None] * n
     # The window's background needs only its redness total; every other sum is over the chosen disc's
     # grown support, so the rest runs on one crop per disc (a fifth of the window's pixels). A crop
-    # is centred on its disc's box with a margin wider than the growth, so the dilation cannot leak
-    # from one crop into the next.
+    # is centred on its disc's box and may reach past the window (zeros there): its disc's support
+    # never comes within the growth of its edge, so the dilation cannot leak into the next crop.
     red_win = cv2.reduce(red, 1, cv2.REDUCE_SUM, dst=wk.get("rsum", (n * s, 1), np.int32),
                          dtype=cv2.CV_32S).reshape(n, s).sum(1, dtype=np.int64)
     k = len(sel)
     c = max(max(best[i][2][2], best[i][2][3]) for i in sel) + 2 * grow_px + 3
-    comp_w = wk.get("comp_w", (n * s, s))
-    comp_w.fill(0)
-    cv2.drawContours(comp_w, [contours[best[i][1]] for i in sel], -1, 1, thickness=cv2.FILLED)
-    comp_w = cv2.min(comp_w, mask, dst=comp_w)  # 0/1, colour-passed pixels of the chosen discs only
-    box = np.array([best[i][2] for i in sel])
-    ar = np.arange(c)
-    xs = (box[:, 0] + box[:, 2] // 2 - c // 2)[:, None] + ar  # crop pixels in window coordinates
-    ys = (box[:, 1] + box[:, 3] // 2 - c // 2)[:, None] + ar
-    # Past the window's edge the clipped index lands on its cleared ring: no disc pixels there.
-    flat = ((np.array(sel) * (s * s))[:, None, None] + np.clip(ys, 0, s - 1)[:, :, None] * s
-            + np.clip(xs, 0, s - 1)[:, None, :])
-    red_c = red.ravel().take(flat.ravel(), out=wk.get("red_c", (k * c * c,))).reshape(k * c, c)
-    comp = comp_w.ravel().take(flat.ravel(), out=wk.get("comp_c", (k * c * c,))).reshape(k * c, c)
+    red_c = wk.get("red_c", (k * c, c))
+    mask_c = wk.get("mask_c", (k * c, c))
+    red_c.fill(0)
+    mask_c.fill(0)
+    cx0, cy0, shifted = [], [], []
+    for j, i in enumerate(sel):
+        bx, by, bw, bh = best[i][2]
+        cx, cy = bx + bw // 2 - c // 2, by + bh // 2 - c // 2  # crop origin in window coordinates
+        cx0.append(cx)
+        cy0.append(cy)
+        wx0, wy0, wx1, wy1 = max(cx, 0), max(cy, 0), min(cx + c, s), min(cy + c, s)
+        r0 = j * c - cy
+        red_c[r0 + wy0:r0 + wy1, wx0 - cx:wx1 - cx] = red[i * s + wy0:i * s + wy1, wx0:wx1]
+        mask_c[r0 + wy0:r0 + wy1, wx0 - cx:wx1 - cx] = mask[i * s + wy0:i * s + wy1, wx0:wx1]
+        shifted.append(contours[best[i][1]] - np.array([cx, i * s + cy - j * c], np.int32))
+    comp = wk.get("comp", (k * c, c))
+    comp.fill(0)
+    cv2.drawContours(comp, shifted, -1, 1, thickness=cv2.FILLED)
+    comp = cv2.min(comp, mask_c, dst=comp)  # 0/1, colour-passed pixels of the chosen discs only
     grown = cv2.dilate(comp, _disc_kernel(grow_px), dst=wk.get("grown", (k * c, c)))
-    # The support stops grow_px inside the window's edge, as the window's own ring does.
-    in_x = (xs >= grow_px) & (xs < s - grow_px)
-    in_y = (ys >= grow_px) & (ys < s - grow_px)
-    if not (in_x.all() and in_y.all()):
-        grown *= (in_y[:, :, None] & in_x[:, None, :]).reshape(k * c, c)
+    for j in range(k):
+        # The support stops grow_px inside the window's edge, as the window's own ring does.
+        lo_x, hi_x = grow_px - cx0[j], s - grow_px - cx0[j]
+        lo_y, hi_y = grow_px - cy0[j], s - grow_px - cy0[j]
+        if lo_x > 0 or lo_y > 0 or hi_x < c or hi_y < c:
+            g = grown[j * c:(j + 1) * c]
+            g[:, :max(lo_x, 0)] = 0
+            g[:, max(hi_x, 0):] = 0
+            g[:max(lo_y, 0)] = 0
+            g[max(hi_y, 0):] = 0
     # The moments of the background-subtracted weight are linear, m(red - bg) = m(red) - bg m(1),
     # so one stack of small integer images gives them all: two matrix products with [1, x, x^2]
     # and [1, y, y^2] make every crop's sum of x^q y^p for q, p <= 2 at once.
@@ -281,7 +292,6 @@ def measure_discs(bgr: np.ndarray, centres: list[tuple[float, float]], half_px: 
     # Python floats from here: indexing numpy arrays element by element costs more than the maths.
     m00, mx, my, contrast = m00.tolist(), mx.tolist(), my.tolist(), contrast.tolist()
     vxx, vyy, vxy = vxx.tolist(), vyy.tolist(), vxy.tolist()
-    cx0, cy0 = xs[:, 0].tolist(), ys[:, 0].tolist()
     edge = grow_px + 1
     for j, i in enumerate(sel):
         if not m00[j] > 0 or not contrast[j] > 1.0:

@@ -194,9 +194,9 @@ def pose_on_plane(plane: Plane, dots_n: np.ndarray, board_xy: np.ndarray, guide:
 
 def reprojection_rms(pose: Pose, board_xy: np.ndarray, dots_n: np.ndarray) -> float:
     """RMS distance, in normalized units, between the dots seen and the dots the pose predicts."""
-    pc = pose.to_cam(board_xyz(board_xy))
-    pn = pc[:, :2] / pc[:, 2:3]
-    return float(np.sqrt(((pn - dots_n) ** 2).sum(1).mean()))
+    pc = np.asarray(board_xy, dtype=np.float64) @ pose.R[:, :2].T + pose.t  # board z = 0
+    err = pc[:, :2] / pc[:, 2:3] - dots_n
+    return math.sqrt(float(np.vdot(err, err)) / len(err))
 
 
 def project_board(pose: Pose, pts_board: np.ndarray) -> np.ndarray:

@@ -41,7 +41,7 @@ from aerodisp.messages import LOCK_LOST, SEV_INFO, SEV_WARNING, Event, Measureme
 ACQUIRE_GATE_DIAM = 3.0  # near_px: the nearest disc within this many diameters is the target
 EXCLUSIVE_FRAC = 0.6  # a fix this close (in diameters) to another target's fix belongs to that one
 GRID_REFRESH_FRAMES = 8  # the board's depth grid is re-projected this often (it moves with the dots between)
-GRID_MAX_SHIFT_PX = 12  # or sooner, once the dots moved this far since
+GRID_MAX_SHIFT_PX = 12.0  # or sooner, once the dots have moved this far
 
 
 def _quad_order(board_xy: np.ndarray) -> np.ndarray:
@@ -85,7 +85,7 @@ class Pipeline:
         self.origin_dlt: list[float | None] = [None, None, None]  # reference's apparent x, y and board depth
         self.height_mm: list[float | None] = [None] * len(self.rois)  # last absolute board z per ROI
         self._norm_map: np.ndarray | None = None
-        self._grid_cache: tuple[np.ndarray, np.ndarray, np.ndarray, int] | None = None
+        self._grid_cache: tuple[np.ndarray, int, tuple[np.ndarray, ...]] | None = None
         self._events: list[Event] = []
         self.frames = 0
         self.locked_frames = [0] * len(self.rois)
@@ -218,30 +218,34 @@ class Pipeline:
                 ok = False
         return ok
 
-    def _grid_px(self, pose: Pose, dots_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Integer pixels of the board's depth grid. Projected afresh every GRID_REFRESH_FRAMES frames
-        and otherwise moved with the dots: the grid only chooses which deck pixels are sampled, and
-        the plane is fitted to this frame's depth at them through their own rays, so it does not lag."""
+    def _grid_px(self, pose: Pose, dots_px: np.ndarray, shape: tuple[int, ...]) -> tuple[np.ndarray, ...]:
+        """Pixels (iv, iu) of the board's depth grid inside the image, and their rays (xn, yn).
+
+        Re-projected only every GRID_REFRESH_FRAMES frames or once the dots have moved
+        GRID_MAX_SHIFT_PX: the grid only chooses which deck pixels are sampled (it spans 2.5 times the
+        dots), and the plane is fitted to this frame's depth at them through their own rays, so the
+        plane does not lag the drift."""
         c = dots_px.mean(0)
         cache = self._grid_cache
-        if cache is not None and self.frames - cache[3] < GRID_REFRESH_FRAMES:
-            du, dv = np.rint(c - cache[2]).astype(np.intp).tolist()
-            if abs(du) <= GRID_MAX_SHIFT_PX and abs(dv) <= GRID_MAX_SHIFT_PX:
-                return cache[0] + du, cache[1] + dv
+        if cache is not None and self.frames - cache[1] < GRID_REFRESH_FRAMES and \
+                float(np.abs(c - cache[0]).max()) <= GRID_MAX_SHIFT_PX:
+            return cache[2]
         px = self._project(pose, self.grid)
         iu = np.rint(px[:, 0]).astype(np.intp)
         iv = np.rint(px[:, 1]).astype(np.intp)
-        self._grid_cache = (iu, iv, c, self.frames)
-        return iu, iv
+        inside = (iu >= 0) & (iu < shape[1]) & (iv >= 0) & (iv < shape[0])
+        iu, iv = iu[inside], iv[inside]
+        n = self._norm_at(iu, iv).astype(np.float64)
+        grid = (iv, iu, n[:, 0].copy(), n[:, 1].copy())
+        self._grid_cache = (c, self.frames, grid)
+        return grid
 
     def _board_plane(self, depth: np.ndarray, pose: Pose, dots_px: np.ndarray):
-        iu, iv = self._grid_px(pose, dots_px)
-        inside = (iu >= 0) & (iu < depth.shape[1]) & (iv >= 0) & (iv < depth.shape[0])
-        iu, iv = iu[inside], iv[inside]
+        iv, iu, xn, yn = self._grid_px(pose, dots_px, depth.shape)
         z = depth[iv, iu].astype(np.float64)
-        good = z > 0
-        n = self._norm_at(iu[good], iv[good]).astype(np.float64)
-        return fit_plane_inverse_depth(n[:, 0], n[:, 1], z[good], min_count=max(12, self.grid.shape[0] // 5))
+        good = np.flatnonzero(z > 0)
+        return fit_plane_inverse_depth(xn.take(good), yn.take(good), z.take(good),
+                                       min_count=max(12, self.grid.shape[0] // 5))
 
     def process(self, frame) -> Measurement:
         t0 = time.perf_counter_ns()
