@@ -5,11 +5,12 @@ depth map from the same geometry. Known truth, so the numbers are exact expectat
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from scipy.spatial.transform import Rotation
 from test_measure_detect import draw_discs
 
 from aerodisp.capture.base import Frame
-from aerodisp.config import MeasureConfig
+from aerodisp.config import ConfigError, MeasureConfig
 from aerodisp.measure.camera import CameraModel
 from aerodisp.measure.pipeline import Pipeline
 from aerodisp.measure.targets import RoiSpec, TargetsSpec
@@ -132,3 +133,14 @@ def test_depth_hole_leaves_z_empty_not_wrong():
             seen += 1
             assert b.z_mm is None and b.x_mm is not None and b.depth_valid_frac < 0.3
     assert seen >= 8
+
+
+def test_mirrored_targets_file_is_one_config_error_naming_the_file():
+    s = spec()
+    mirrored = TargetsSpec({k: (-x, y) for k, (x, y) in DOTS.items()}, 25.4, s.rois, "site/targets.toml")
+    p = Pipeline(CAM, mirrored, MeasureConfig())
+    img, depth = render(0.0)
+    with pytest.raises(ConfigError) as e:
+        p.process(Frame(img, depth, 0, 0, CAM))
+    msg = str(e.value)
+    assert msg.startswith("site/targets.toml: ") and "mirrored" in msg and "\n" not in msg

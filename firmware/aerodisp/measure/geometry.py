@@ -70,8 +70,8 @@ def identify_dots(img_xy: np.ndarray, board_xy: np.ndarray, prev_angle_rad: floa
             cands.append((float(res[p]), np.array(subset)[PERMS[p]], complex(a[p])))
     if not cands:
         if best_mirror < IDENTIFY_TOL:
-            raise MirroredLayoutError("reference dots match targets.toml only mirrored: the camera sees the "
-                                      "board from -z (list the dots so that z = x cross y points to the camera)")
+            raise MirroredLayoutError("the dots seen match this layout only mirrored: the camera sees the board "
+                                      "from -z (list the dots so that z = x cross y points to the camera)")
         return None
     cands.sort(key=lambda c: c[0])
     best = cands[0]

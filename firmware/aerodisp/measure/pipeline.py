@@ -155,7 +155,7 @@ class Pipeline:
         try:
             match = identify_dots(norm, self.board_xy, self.angle_rad)
         except MirroredLayoutError as e:
-            raise ConfigError(f"{self.spec.source or 'targets.toml'}: {e}") from None
+            raise ConfigError(f"{self.spec.source or 'targets.toml'}: [reference] dots: {e}") from None
         if match is None:
             return False
         for i, tr in enumerate(self.dots):
