@@ -74,18 +74,19 @@ def encode_raw_image(t_ns: int, frame_id: str, encoding: str, pixels: np.ndarray
 
 
 def encode_mosaic(t_ns: int, frame_id: str, encoding: str, img: np.ndarray, x0s: list[int], y0s: list[int],
-                  w: int, h: int) -> bytearray:
+                  w: int, h: int) -> np.ndarray:
     """A RawImage of the tiles img[y0:y0+h, x0:x0+w] side by side (frame_id from mosaic_frame_id), each
     tile copied once, straight from the frame into the message buffer (no intermediate mosaic, no
     tobytes, no header + data concatenation). For "16UC1" img is depth in mm (as depth_to_16uc1 takes
-    it): cut into a tile row of its own dtype first, then cast into the buffer by the same OpenCV cast."""
+    it): cut into a tile row of its own dtype first, then cast into the buffer by the same OpenCV cast.
+    Returns the message as a 1-D uint8 array (a bytes-like buffer: len() is its size in bytes)."""
     n = len(x0s)
     head = _header(t_ns, frame_id, encoding, n * w, h)
     ch = _CHANNELS[encoding]
     shape = (h, n * w, ch) if ch > 1 else (h, n * w)
-    buf = bytearray(len(head) + h * n * w * _BYTES_PER_PIXEL[encoding])
-    buf[:len(head)] = head
-    out = np.frombuffer(buf, dtype=_DTYPE[encoding], offset=len(head)).reshape(shape)
+    buf = np.empty(len(head) + h * n * w * _BYTES_PER_PIXEL[encoding], np.uint8)  # every byte written below:
+    buf[:len(head)] = np.frombuffer(head, np.uint8)  # no zero-fill (a bytearray's memset was 2 % of the writer)
+    out = buf[len(head):].view(_DTYPE[encoding]).reshape(shape)
     convert = encoding == "16UC1"  # 16UC1 tiles come from a depth frame in mm, whatever its dtype
     if convert and n == 1:  # one tile (a full frame): cast straight from the frame
         x0, y0 = x0s[0], y0s[0]
@@ -100,7 +101,7 @@ def encode_mosaic(t_ns: int, frame_id: str, encoding: str, img: np.ndarray, x0s:
     return buf
 
 
-def encode_image(t_ns: int, frame_id: str, encoding: str, img: np.ndarray) -> bytearray:
+def encode_image(t_ns: int, frame_id: str, encoding: str, img: np.ndarray) -> np.ndarray:
     """A RawImage of a whole image (a full frame or one crop view), float depth cast to 16UC1 on the way."""
     h, w = img.shape[:2]
     return encode_mosaic(t_ns, frame_id, encoding, img, [0], [0], w, h)
