@@ -120,12 +120,22 @@ def patch_depths(depth_mm: np.ndarray, centres: list[tuple[float, float]], half_
     uv = np.rint(np.asarray(centres, np.float64).reshape(n, 2)).astype(np.intp) - halves[:, None]
     steps = np.arange(k) * stride
     cols, rows = uv[:, :1] + steps, uv[:, 1:] + steps
-    ok_c = (cols >= 0) & (cols < w) & (steps < sides[:, None] * stride)
-    ok_r = (rows >= 0) & (rows < h) & (steps < sides[:, None] * stride)
-    flat = np.minimum(np.maximum(rows, 0), h - 1)[:, :, None] * w + np.minimum(np.maximum(cols, 0), w - 1)[:, None, :]
-    vals = depth_mm.ravel().take(flat).reshape(n, k * k)
-    ok = (ok_r[:, :, None] & ok_c[:, None, :]).reshape(n, k * k)
-    vals = np.where(ok & (vals > 0), vals, np.float32(np.inf))
+    ext = stride * (k - 1)
+    if uv.min(initial=0) >= 0 and uv[:, 0].max(initial=0) + ext < w and uv[:, 1].max(initial=0) + ext < h:
+        # The usual case, every patch inside the image: nothing to clip.
+        vals = depth_mm.ravel().take(rows[:, :, None] * w + cols[:, None, :]).reshape(n, k * k)
+        ok = vals > 0
+        if (sides < k).any():
+            in_side = steps < sides[:, None] * stride
+            ok &= (in_side[:, :, None] & in_side[:, None, :]).reshape(n, k * k)
+    else:
+        ok_c = (cols >= 0) & (cols < w) & (steps < sides[:, None] * stride)
+        ok_r = (rows >= 0) & (rows < h) & (steps < sides[:, None] * stride)
+        flat = (np.minimum(np.maximum(rows, 0), h - 1)[:, :, None] * w
+                + np.minimum(np.maximum(cols, 0), w - 1)[:, None, :])
+        vals = depth_mm.ravel().take(flat).reshape(n, k * k)
+        ok = (ok_r[:, :, None] & ok_c[:, None, :]).reshape(n, k * k) & (vals > 0)
+    vals = np.where(ok, vals, np.float32(np.inf))
     count = np.count_nonzero(vals < np.inf, axis=1)
     frac = count / np.square(sides.astype(np.float64))
     centre = _row_median(vals, count)
