@@ -84,19 +84,28 @@ def fit_plane_inverse_depth(xn: np.ndarray, yn: np.ndarray, z_mm: np.ndarray, mi
     return Plane(n, 1.0 / norm, rms, int(z_k.size))
 
 
-def _row_median(a: np.ndarray, count: np.ndarray) -> np.ndarray:
-    """Median of the first `count` values of each row once sorted (invalid entries are +inf)."""
-    if count.size and (count == count[0]).all() and count[0] > 0:
-        # As many valid values in every patch: a partial sort is enough.
-        lo_k, hi_k = (int(count[0]) - 1) // 2, int(count[0]) // 2
-        part = np.partition(a, [lo_k, hi_k], axis=1)
-        return 0.5 * (part[:, lo_k].astype(np.float64) + part[:, hi_k])
-    srt = np.sort(a, axis=1)
-    lo = np.maximum((count - 1) // 2, 0)  # count <= the row length, so count // 2 is inside it
-    hi = count // 2
-    r = np.arange(a.shape[0])
-    med = 0.5 * (srt[r, lo].astype(np.float64) + srt[r, hi])
-    return np.where(count > 0, med, np.nan)
+_OFFSETS: dict[tuple[int, int, int], np.ndarray] = {}
+_SIDE_MASKS: dict[tuple[int, int, bytes], np.ndarray] = {}
+
+
+def _offsets(k: int, stride: int, w: int) -> np.ndarray:
+    """Flat offsets of a k x k patch sampled at `stride` from its corner, in an image `w` wide."""
+    key = (k, stride, w)
+    off = _OFFSETS.get(key)
+    if off is None:
+        steps = np.arange(k) * stride
+        off = _OFFSETS[key] = (steps[:, None] * w + steps[None, :]).ravel()
+    return off
+
+
+def _side_mask(k: int, stride: int, sides: np.ndarray) -> np.ndarray:
+    """Which of the k x k samples lie within each patch's own side (smaller patches padded)."""
+    key = (k, stride, sides.tobytes())
+    m = _SIDE_MASKS.get(key)
+    if m is None:
+        in_side = np.arange(k) < sides[:, None]
+        m = _SIDE_MASKS[key] = (in_side[:, :, None] & in_side[:, None, :]).reshape(sides.size, k * k)
+    return m
 
 
 def patch_depths(depth_mm: np.ndarray, centres: list[tuple[float, float]], half_px: int | list[int],
@@ -108,7 +117,9 @@ def patch_depths(depth_mm: np.ndarray, centres: list[tuple[float, float]], half_
     Robust mean per patch: the mean of the values within MAD_K robust sigmas (1.4826 MAD) of the
     median, which holds with a third of the patch on another surface. Patches of every size share
     one array (a smaller one padded with invalid entries): numpy's per-call cost, not the few
-    hundred values per patch, is what this costs."""
+    hundred values per patch, is what this costs, so each row is sorted once and every statistic
+    read from the sorted values (the band's sum is over the same values in another order, exact
+    in float64 for a few thousand float32 depths)."""
     h, w = depth_mm.shape
     n = len(centres)
     halves = np.full(n, half_px) if isinstance(half_px, int) else np.asarray(half_px)
@@ -118,32 +129,40 @@ def patch_depths(depth_mm: np.ndarray, centres: list[tuple[float, float]], half_
     # corner even where the image edge cuts it; samples off the image or past a smaller patch's side
     # are invalid (+inf: they sort last, and no deviation from them passes the band).
     uv = np.rint(np.asarray(centres, np.float64).reshape(n, 2)).astype(np.intp) - halves[:, None]
-    steps = np.arange(k) * stride
-    cols, rows = uv[:, :1] + steps, uv[:, 1:] + steps
     ext = stride * (k - 1)
-    if uv.min(initial=0) >= 0 and uv[:, 0].max(initial=0) + ext < w and uv[:, 1].max(initial=0) + ext < h:
+    u_lo, v_lo = uv.min(0, initial=0).tolist()
+    u_hi, v_hi = uv.max(0, initial=0).tolist()
+    if u_lo >= 0 and v_lo >= 0 and u_hi + ext < w and v_hi + ext < h:
         # The usual case, every patch inside the image: nothing to clip.
-        vals = depth_mm.ravel().take(rows[:, :, None] * w + cols[:, None, :]).reshape(n, k * k)
+        vals = depth_mm.ravel().take((uv[:, 1] * w + uv[:, 0])[:, None] + _offsets(k, stride, w))
         ok = vals > 0
-        if (sides < k).any():
-            in_side = steps < sides[:, None] * stride
-            ok &= (in_side[:, :, None] & in_side[:, None, :]).reshape(n, k * k)
+        if sides.min() < k:
+            ok &= _side_mask(k, stride, sides)
     else:
+        steps = np.arange(k) * stride
+        cols, rows = uv[:, :1] + steps, uv[:, 1:] + steps
         ok_c = (cols >= 0) & (cols < w) & (steps < sides[:, None] * stride)
         ok_r = (rows >= 0) & (rows < h) & (steps < sides[:, None] * stride)
         flat = (np.minimum(np.maximum(rows, 0), h - 1)[:, :, None] * w
                 + np.minimum(np.maximum(cols, 0), w - 1)[:, None, :])
         vals = depth_mm.ravel().take(flat).reshape(n, k * k)
         ok = (ok_r[:, :, None] & ok_c[:, None, :]).reshape(n, k * k) & (vals > 0)
-    vals = np.where(ok, vals, np.float32(np.inf))
-    count = np.count_nonzero(vals < np.inf, axis=1)
+    np.copyto(vals, np.inf, where=~ok)
+    count = np.count_nonzero(ok, axis=1)
     frac = count / np.square(sides.astype(np.float64))
-    centre = _row_median(vals, count)
-    dev = np.abs(vals - centre[:, None])
-    sig = 1.4826 * _row_median(dev, count)
+    # Median of the first `count` sorted values (the invalid ones are +inf, last): count <= the row
+    # length, so count // 2 is inside it.
+    r = np.arange(n)
+    lo, hi = np.maximum((count - 1) // 2, 0), count // 2
+    srt = np.sort(vals, axis=1)
+    centre = np.where(count > 0, 0.5 * (srt[r, lo].astype(np.float64) + srt[r, hi]), np.nan)
+    dev = np.abs(srt - centre[:, None])  # +inf where invalid, NaN for an empty patch
+    sdev = np.sort(dev, axis=1)
+    sig = 1.4826 * (0.5 * (sdev[r, lo] + sdev[r, hi]))
     keep = dev <= MAD_K * np.maximum(sig, 1e-3)[:, None]
     n_k = np.count_nonzero(keep, axis=1)
-    centre = np.where(n_k > 0, np.where(keep, vals, 0.0).sum(1, dtype=np.float64) / np.maximum(n_k, 1), centre)
+    mean = np.where(keep, srt, 0.0).sum(1, dtype=np.float64) / np.maximum(n_k, 1)
+    centre = np.where(n_k > 0, mean, centre)
     out = []
     for f, n_v, z in zip(frac.tolist(), count.tolist(), centre.tolist(), strict=True):
         ok = f >= min_valid_frac and n_v >= 3 and math.isfinite(z)
