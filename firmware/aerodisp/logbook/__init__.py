@@ -1,4 +1,4 @@
-"""logbook: crash-safe MCAP flight logs on local storage, and their offload (see LOGBOOK.md).
+"""logbook: crash-safe MCAP flight logs on local storage, and their offload (layout and figures: README "Logbook").
 
 recorder   the service: Recorder (RecordingControl), queue, writer thread, segments, storage guard
 mcapfile   one MCAP file being written: channels, timed flush + fsync, sha256, sealing after errors
