@@ -207,11 +207,13 @@ def measure_discs(bgr: np.ndarray, centres: list[tuple[float, float]], half_px: 
     # Outer contours, not a labelling: cheaper, and a disc's holes (glare) do not matter here.
     contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     best: list[tuple[float, int, tuple[int, int, int, int]] | None] = [None] * n
+    n_cont = [0] * n
     for j, c in enumerate(contours):
         x, y, cw, ch = cv2.boundingRect(c)
+        i = int((y + ch // 2) // s)
+        n_cont[i] += 1
         if cw * ch < min_area_px:
             continue
-        i = int((y + ch // 2) // s)
         d2 = (x + 0.5 * (cw - 1) + x0[i] - centres[i][0]) ** 2 + (y - i * s + 0.5 * (ch - 1) + y0[i] - centres[i][1]) ** 2
         # The component nearest each prediction, not the biggest: a neighbour may share the window.
         if best[i] is None or d2 < best[i][0]:
@@ -228,7 +230,11 @@ def measure_discs(bgr: np.ndarray, centres: list[tuple[float, float]], half_px: 
     k = len(sel)
     c = max(max(best[i][2][2], best[i][2][3]) for i in sel) + 2 * grow_px + 3
     red_c = wk.get("red_c", (k * c, c))
-    mask_c = wk.get("mask_c", (k * c, c))
+    # A window holding one contour only: its colour-passed pixels are that disc's (the filled outer
+    # contour covers every pixel of its component, holes' islands included), so no drawing is needed.
+    single = all(n_cont[i] == 1 for i in sel)
+    comp = wk.get("comp", (k * c, c))
+    mask_c = comp if single else wk.get("mask_c", (k * c, c))
     red_c.fill(0)
     mask_c.fill(0)
     cx0, cy0, shifted = [], [], []
@@ -241,11 +247,14 @@ def measure_discs(bgr: np.ndarray, centres: list[tuple[float, float]], half_px: 
         r0 = j * c - cy
         red_c[r0 + wy0:r0 + wy1, wx0 - cx:wx1 - cx] = red[i * s + wy0:i * s + wy1, wx0:wx1]
         mask_c[r0 + wy0:r0 + wy1, wx0 - cx:wx1 - cx] = mask[i * s + wy0:i * s + wy1, wx0:wx1]
-        shifted.append(contours[best[i][1]] - np.array([cx, i * s + cy - j * c], np.int32))
-    comp = wk.get("comp", (k * c, c))
-    comp.fill(0)
-    cv2.drawContours(comp, shifted, -1, 1, thickness=cv2.FILLED)
-    comp = cv2.min(comp, mask_c, dst=comp)  # 0/1, colour-passed pixels of the chosen discs only
+        if not single:
+            shifted.append(contours[best[i][1]] - np.array([cx, i * s + cy - j * c], np.int32))
+    if single:
+        comp = cv2.min(comp, 1, dst=comp)
+    else:
+        comp.fill(0)
+        cv2.drawContours(comp, shifted, -1, 1, thickness=cv2.FILLED)
+        comp = cv2.min(comp, mask_c, dst=comp)  # 0/1, colour-passed pixels of the chosen discs only
     grown = cv2.dilate(comp, _disc_kernel(grow_px), dst=wk.get("grown", (k * c, c)))
     for j in range(k):
         # The support stops grow_px inside the window's edge, as the window's own ring does.
