@@ -268,52 +268,50 @@ def measure_discs(bgr: np.ndarray, centres: list[tuple[float, float]], half_px: 
             g[max(hi_y, 0):] = 0
     # The moments of the background-subtracted weight are linear, m(red - bg) = m(red) - bg m(1),
     # so one stack of small integer images gives them all: two matrix products with [1, x, x^2]
-    # and [1, y, y^2] make every crop's sum of x^q y^p for q, p <= 2 at once.
-    rc = cv2.multiply(red_c, comp, dst=wk.get("rc", (k * c, c)))
-    stack = wk.get("stack", (2 * k * c, c), np.float32)  # weights and support, float32 for the products
-    cv2.multiply(red_c, grown, dst=stack[:k * c], dtype=cv2.CV_32F)
-    np.copyto(stack[k * c:], grown, casting="unsafe")
+    # and [1, y, y^2] make every crop's sum of x^q y^p for q, p <= 2 at once. The disc's own
+    # redness and pixel count ride along as two more images (integer sums below 2^24: exact).
+    kc = k * c
+    stack = wk.get("stack", (4 * kc, c), np.float32)  # float32 for the products
+    cv2.multiply(red_c, grown, dst=stack[:kc], dtype=cv2.CV_32F)
+    np.copyto(stack[kc:2 * kc], grown, casting="unsafe")
+    cv2.multiply(red_c, comp, dst=stack[2 * kc:3 * kc], dtype=cv2.CV_32F)
+    np.copyto(stack[3 * kc:], comp, casting="unsafe")
     pw = _powers(c)
     # Two plain 2D products (a batched matmul calls BLAS once per crop and is 100x slower).
-    rows_m = (stack @ pw).reshape(2, k, c, 3)  # per row: sums of x^q
-    mom = (np.ascontiguousarray(np.swapaxes(rows_m, 2, 3)).reshape(-1, c) @ pw).reshape(2, k, 3, 3)
-    mom = mom.astype(np.float64)  # [image, crop, q: x power, p: y power]
-    sums = wk.get("csum", (k * c, 2), np.int32)
-    cv2.reduce(rc, 1, cv2.REDUCE_SUM, dst=sums[:, :1], dtype=cv2.CV_32S)
-    cv2.reduce(comp, 1, cv2.REDUCE_SUM, dst=sums[:, 1:], dtype=cv2.CV_32S)
-    sum_rc, n_c = sums.reshape(k, c, 2).sum(1, dtype=np.int64).astype(np.float64).T
-    m_rg, m_g = mom[0], mom[1]
-    n_out = s * s - m_g[:, 0, 0]
-    sum_red = red_win[sel].astype(np.float64)
-    # Background redness: the mean outside the grown disc (means, not medians: this is the hot path).
-    bg = np.where(n_out >= 8, (sum_red - m_rg[:, 0, 0]) / np.maximum(n_out, 1), 0.0)
-    m = m_rg - bg[:, None, None] * m_g
-    m00 = m[:, 0, 0]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        mx = m[:, 1, 0] / m00
-        my = m[:, 0, 1] / m00
-        vxx = m[:, 2, 0] / m00 - mx * mx
-        vyy = m[:, 0, 2] / m00 - my * my
-        vxy = m[:, 1, 1] / m00 - mx * my
-        contrast = np.where(n_c > 0, sum_rc / np.maximum(n_c, 1), 0.0) - bg
+    rows_m = (stack @ pw).reshape(4, k, c, 3)  # per row: sums of x^q
+    mom = (np.ascontiguousarray(np.swapaxes(rows_m, 2, 3)).reshape(-1, c) @ pw).reshape(4, k, 3, 3)
+    # [image, crop, q: x power, p: y power], as Python floats: for a dozen crops the scalar maths
+    # costs less than numpy's per-call overhead (and gives the same IEEE results).
+    m_rg, m_g, m_rc, m_c = mom.astype(np.float64).tolist()
+    red_win = red_win.tolist()
     half_c = (c - 1) / 2
     out: list[DiscFix | None] = [None] * n
-    # Python floats from here: indexing numpy arrays element by element costs more than the maths.
-    m00, mx, my, contrast = m00.tolist(), mx.tolist(), my.tolist(), contrast.tolist()
-    vxx, vyy, vxy = vxx.tolist(), vyy.tolist(), vxy.tolist()
     edge = grow_px + 1
     for j, i in enumerate(sel):
-        if not m00[j] > 0 or not contrast[j] > 1.0:
+        (rg00, rg01, rg02), (rg10, rg11, _), (rg20, _, _) = m_rg[j]
+        (g00, g01, g02), (g10, g11, _), (g20, _, _) = m_g[j]
+        n_out = s * s - g00
+        # Background redness: the mean outside the grown disc (means, not medians: the hot path).
+        bg = (float(red_win[i]) - rg00) / max(n_out, 1) if n_out >= 8 else 0.0
+        m00 = rg00 - bg * g00
+        n_c = m_c[j][0][0]
+        contrast = (m_rc[j][0][0] / max(n_c, 1) if n_c > 0 else 0.0) - bg
+        if not m00 > 0 or not contrast > 1.0:
             continue
-        area = m00[j] / contrast[j]
-        tr, det = vxx[j] + vyy[j], vxx[j] * vyy[j] - vxy[j] * vxy[j]
+        mx = (rg10 - bg * g10) / m00
+        my = (rg01 - bg * g01) / m00
+        vxx = (rg20 - bg * g20) / m00 - mx * mx
+        vyy = (rg02 - bg * g02) / m00 - my * my
+        vxy = (rg11 - bg * g11) / m00 - mx * my
+        area = m00 / contrast
+        tr, det = vxx + vyy, vxx * vyy - vxy * vxy
         disc = math.sqrt(max(tr * tr / 4 - det, 0.0))
         l1, l2 = tr / 2 + disc, max(tr / 2 - disc, 0.0)
         shape = math.sqrt(l2 / l1) if l1 > 0 else 0.0
         sx, sy, sw, sh = best[i][2]
         touches = bool(sx < edge or sy < edge or sx + sw > s - edge or sy + sh > s - edge)
-        out[i] = DiscFix(mx[j] + x0[i] + cx0[j] + half_c, my[j] + y0[i] + cy0[j] + half_c, area,
-                         math.sqrt(max(area, 0.0) / math.pi), shape, contrast[j], touches)
+        out[i] = DiscFix(mx + x0[i] + cx0[j] + half_c, my + y0[i] + cy0[j] + half_c, area,
+                         math.sqrt(max(area, 0.0) / math.pi), shape, contrast, touches)
     return out
 
 
