@@ -59,6 +59,14 @@ def fit_plane_inverse_depth(xn: np.ndarray, yn: np.ndarray, z_mm: np.ndarray, mi
         return None
     a = np.empty((z_mm.size, 3))
     a[:, 0], a[:, 1], a[:, 2] = xn, yn, 1.0
+    return fit_plane_rays(a, z_mm, min_count)
+
+
+def fit_plane_rays(a: np.ndarray, z_mm: np.ndarray, min_count: int = 30) -> Plane | None:
+    """`fit_plane_inverse_depth` with the rays given as the rows (xn, yn, 1) of `a` (a caller with a
+    fixed set of rays keeps that array instead of building it every frame)."""
+    if z_mm.size < min_count:
+        return None
     inv = 1.0 / z_mm
     ak, inv_k, z_k = a, inv, z_mm
     keep = None
@@ -66,16 +74,15 @@ def fit_plane_inverse_depth(xn: np.ndarray, yn: np.ndarray, z_mm: np.ndarray, mi
     for _ in range(2):
         p = _solve3(ak.T @ ak, inv_k @ ak)  # normal equations: 3x3, well conditioned here
         res = z_mm - 1.0 / (a @ p)
-        res_k = res if keep is None else res[keep]
+        res_k = res if keep is None else res.take(keep)
         dev = np.abs(res - float(res_k.sum()) / res_k.size)
-        dev_k = dev if keep is None else dev[keep]
+        dev_k = dev if keep is None else dev.take(keep)
         k = dev_k.size // 2
         sig = 1.4826 * float(np.partition(dev_k, k)[k])
         if sig <= 0:
             break
-        keep = dev <= MAD_K * sig
-        idx = np.flatnonzero(keep)
-        ak, inv_k, z_k = a.take(idx, 0), inv.take(idx), z_mm.take(idx)
+        keep = np.flatnonzero(dev <= MAD_K * sig)
+        ak, inv_k, z_k = a.take(keep, 0), inv.take(keep), z_mm.take(keep)
         if z_k.size < min_count:
             return None
     norm = math.sqrt(float(p @ p))

@@ -21,7 +21,7 @@ import numpy as np
 from aerodisp.config import ConfigError, MeasureConfig
 from aerodisp.measure.baseline import DltBaseline
 from aerodisp.measure.camera import CameraModel
-from aerodisp.measure.depth import fit_plane_inverse_depth, patch_depth, patch_depths
+from aerodisp.measure.depth import fit_plane_rays, patch_depth, patch_depths
 from aerodisp.measure.detect import ColourPass, DiscFix, find_blobs, measure_disc, measure_discs
 from aerodisp.measure.geometry import (
     MirroredLayoutError,
@@ -219,7 +219,7 @@ class Pipeline:
         return ok
 
     def _grid_px(self, pose: Pose, dots_px: np.ndarray, shape: tuple[int, ...]) -> tuple[np.ndarray, ...]:
-        """Pixels (iv, iu) of the board's depth grid inside the image, and their rays (xn, yn).
+        """Flat indices of the board's depth grid pixels inside the image, and their rays (xn, yn, 1).
 
         Re-projected only every GRID_REFRESH_FRAMES frames or once the dots have moved
         GRID_MAX_SHIFT_PX: the grid only chooses which deck pixels are sampled (it spans 2.5 times the
@@ -235,17 +235,17 @@ class Pipeline:
         iv = np.rint(px[:, 1]).astype(np.intp)
         inside = (iu >= 0) & (iu < shape[1]) & (iv >= 0) & (iv < shape[0])
         iu, iv = iu[inside], iv[inside]
-        n = self._norm_at(iu, iv).astype(np.float64)
-        grid = (iv, iu, n[:, 0].copy(), n[:, 1].copy())
+        rays = np.ones((iu.size, 3))
+        rays[:, :2] = self._norm_at(iu, iv)
+        grid = (iv * shape[1] + iu, rays)
         self._grid_cache = (c, self.frames, grid)
         return grid
 
     def _board_plane(self, depth: np.ndarray, pose: Pose, dots_px: np.ndarray):
-        iv, iu, xn, yn = self._grid_px(pose, dots_px, depth.shape)
-        z = depth[iv, iu].astype(np.float64)
+        flat, rays = self._grid_px(pose, dots_px, depth.shape)
+        z = depth.ravel().take(flat).astype(np.float64)
         good = np.flatnonzero(z > 0)
-        return fit_plane_inverse_depth(xn.take(good), yn.take(good), z.take(good),
-                                       min_count=max(12, self.grid.shape[0] // 5))
+        return fit_plane_rays(rays.take(good, 0), z.take(good), min_count=max(12, self.grid.shape[0] // 5))
 
     def process(self, frame) -> Measurement:
         t0 = time.perf_counter_ns()

@@ -100,22 +100,24 @@ class AlphaBeta:
 
     def __init__(self, alpha: float, beta: float, max_gap_s: float = 0.2):
         self.alpha, self.beta, self.max_gap_s = alpha, beta, max_gap_s
-        self.x: np.ndarray | None = None
-        self.v: np.ndarray | None = None
+        # Python floats: the vectors have 1-2 entries, where numpy's per-call cost is all there is.
+        self.x: list[float] | None = None
+        self.v: list[float] | None = None
         self.t_s: float | None = None
 
     def update(self, z: np.ndarray, t_s: float) -> np.ndarray:
-        z = np.asarray(z, dtype=np.float64)
-        if self.x is None or self.t_s is None or not 0 < t_s - self.t_s <= self.max_gap_s:
-            self.x, self.v, self.t_s = z.copy(), np.zeros_like(z), t_s
-            return self.x
+        zs = np.asarray(z, dtype=np.float64).ravel().tolist()
+        if self.x is None or self.v is None or self.t_s is None or not 0 < t_s - self.t_s <= self.max_gap_s:
+            self.x, self.v, self.t_s = zs, [0.0] * len(zs), t_s
+            return np.array(self.x)
         dt = t_s - self.t_s
-        pred = self.x + self.v * dt
-        r = z - pred
-        self.x = pred + self.alpha * r
-        self.v = self.v + (self.beta / dt) * r
+        k_v = self.beta / dt
+        pred = [x + v * dt for x, v in zip(self.x, self.v, strict=True)]
+        r = [zi - p for zi, p in zip(zs, pred, strict=True)]
+        self.x = [p + self.alpha * ri for p, ri in zip(pred, r, strict=True)]
+        self.v = [v + k_v * ri for v, ri in zip(self.v, r, strict=True)]
         self.t_s = t_s
-        return self.x
+        return np.array(self.x)
 
     def reset(self) -> None:
         self.x = self.v = self.t_s = None
