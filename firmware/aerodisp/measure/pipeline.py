@@ -354,20 +354,19 @@ class Pipeline:
                 samples.append(TargetSample(tr.name, tr.lock))
         return samples
 
-    def _roi_depths(self, idx: list[int], samples: list[TargetSample], depth: np.ndarray | None,
-                    pose: Pose) -> dict[int, tuple[float | None, float | None]]:
-        """Patch depth of each ROI in `idx`, all measured in one batch."""
+    def _roi_depths(self, idx: list[int], uv: np.ndarray, depth: np.ndarray | None,
+                    pose: Pose) -> list[tuple[float | None, float | None]]:
+        """Patch depth and valid fraction of each ROI in `idx` (pixel centres `uv`), in one batch."""
         if depth is None:
-            return {i: (None, None) for i in idx}
+            return [(None, None)] * len(idx)
         pts = np.array([self.rois[i].board_pt_mm if self.rois[i].board_pt_mm is not None else
                         np.zeros(3) for i in idx])
         z_guess = pose.to_cam(pts)[:, 2]
         # Patch sides rounded to 4 px (a patch's size need not follow every mm of range).
         halves = [max(2, 2 * int(round(0.25 * self.patch_mm[i] * self._px_per_mm(zg))))
                   for i, zg in zip(idx, z_guess.tolist(), strict=True)]
-        pds = patch_depths(depth, [(samples[i].u_px, samples[i].v_px) for i in idx], halves,
-                           self.cfg.depth_min_valid_frac)
-        return {i: (pd.z_mm, pd.valid_frac) for i, pd in zip(idx, pds, strict=True)}
+        pds = patch_depths(depth, uv, halves, self.cfg.depth_min_valid_frac)
+        return [(pd.z_mm, pd.valid_frac) for pd in pds]
 
     def _set_disp(self, i: int, s: TargetSample, xyz: tuple[float | None, float | None, float | None]) -> None:
         o = self.origin[i]
@@ -394,18 +393,20 @@ class Pipeline:
             return []
         uv = np.array([[samples[i].u_px, samples[i].v_px] for i in idx])
         norm = self._normalize(uv)
-        zs = self._roi_depths(idx, samples, depth, pose)
-        z_cam = np.array([np.nan if zs[i][0] is None else zs[i][0] for i in idx])
+        zs = self._roi_depths(idx, uv, depth, pose)
+        z_cam = np.array([np.nan if z is None else z for z, _ in zs])
         rays = np.column_stack([norm, np.ones(len(idx))])
         p_all = pose.to_board(rays * z_cam[:, None])  # NaN rows where there is no depth
         out = []
+        p_list = p_all.tolist()  # element access on numpy arrays costs more than the loop itself
         for j, i in enumerate(idx):
             s, tr = samples[i], self.rois[i]
-            s.depth_valid_frac = zs[i][1]
-            if math.isfinite(z_cam[j]):
+            s.depth_valid_frac = zs[j][1]
+            if zs[j][0] is not None and math.isfinite(zs[j][0]):
                 p_b = p_all[j]
-                self.height_mm[i] = float(p_b[2])
-                xyz = (float(p_b[0]), float(p_b[1]), float(p_b[2]))
+                x_b, y_b, z_b = p_list[j]
+                self.height_mm[i] = z_b
+                xyz = (x_b, y_b, z_b)
             else:
                 # No depth here: cut the ray with the target's last known height (the board's if never
                 # measured) for x, y; z stays empty.
@@ -415,7 +416,7 @@ class Pipeline:
                     continue
                 xyz = (float(p_b[0]), float(p_b[1]), None) if h is not None else (None, None, None)
             tr.board_pt_mm = np.asarray(p_b, dtype=np.float64)
-            out.append((i, xyz, zs[i][0]))
+            out.append((i, xyz, zs[j][0]))
         return out
 
     def _pose_displacements(self, samples: list[TargetSample], depth: np.ndarray | None, pose: Pose) -> None:
