@@ -141,39 +141,42 @@ def homography_pose(board_xy: np.ndarray, dots_n: np.ndarray) -> Pose:
     plane and the dots' rays then correct (pose_on_plane keeps only its rough heading and where it
     puts the board in the image)."""
     h = cv2.getPerspectiveTransform(np.asarray(board_xy, np.float32), np.asarray(dots_n, np.float32))
-    h1, h2, h3 = h[:, 0], h[:, 1], h[:, 2]
-    n1, n2 = math.sqrt(float(h1 @ h1)), math.sqrt(float(h2 @ h2))
-    sign = 1.0 if h3[2] > 0 else -1.0  # the board is in front of the camera
+    # Columns h1, h2, h3 in Python floats: on 3-vectors numpy's per-call cost is all there is.
+    (a0, b0, c0), (a1, b1, c1), (a2, b2, c2) = h.tolist()
+    n1, n2 = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2), math.sqrt(b0 * b0 + b1 * b1 + b2 * b2)
+    sign = 1.0 if c2 > 0 else -1.0  # the board is in front of the camera
     lam = sign * 2.0 / (n1 + n2)
-    r1 = h1 * (sign / n1)
-    r2 = h2 * (sign / n2)
-    r2 = r2 - (r2 @ r1) * r1
-    r2 /= math.sqrt(float(r2 @ r2))
-    r = np.empty((3, 3))
-    r[:, 0], r[:, 1], r[:, 2] = r1, r2, _cross(r1, r2)
-    return Pose(r, h3 * lam)
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """np.cross for two 3-vectors, without its generic-shape overhead (20 us a call)."""
-    a0, a1, a2 = a.tolist()
-    b0, b1, b2 = b.tolist()
-    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+    s1, s2 = sign / n1, sign / n2
+    x0, x1, x2 = a0 * s1, a1 * s1, a2 * s1
+    y0, y1, y2 = b0 * s2, b1 * s2, b2 * s2
+    d = y0 * x0 + y1 * x1 + y2 * x2
+    y0, y1, y2 = y0 - d * x0, y1 - d * x1, y2 - d * x2
+    ny = math.sqrt(y0 * y0 + y1 * y1 + y2 * y2)
+    y0, y1, y2 = y0 / ny, y1 / ny, y2 / ny
+    r = np.array([[x0, y0, x1 * y2 - x2 * y1], [x1, y1, x2 * y0 - x0 * y2], [x2, y2, x0 * y1 - x1 * y0]])
+    return Pose(r, np.array([c0 * lam, c1 * lam, c2 * lam]))
 
 
 def pose_on_plane(plane: Plane, dots_n: np.ndarray, board_xy: np.ndarray, guide: Pose) -> Pose:
     """The board pose with its plane taken from the board's depth and its in-plane position and
     heading from the dots' rays cut with that plane (rigid 2D fit, no scale)."""
-    ez = -plane.n  # board z points towards the camera
-    gx = guide.R[:, 0]
-    ex = gx - float(gx @ ez) * ez
-    ex /= math.sqrt(float(ex @ ex))
-    ey = _cross(ez, ex)
-    rays = np.ones((len(dots_n), 3))
-    rays[:, :2] = dots_n
-    q3 = rays * (plane.d_mm / (rays @ plane.n))[:, None]
-    # The rigid 2D fit in Python floats: four points, where numpy's per-call cost would dominate.
-    qx, qy = (q3 @ ex).tolist(), (q3 @ ey).tolist()
+    # Python floats throughout: 3-vectors and four points, where numpy's per-call cost would dominate.
+    n0, n1, n2 = plane.n.tolist()
+    z0, z1, z2 = -n0, -n1, -n2  # board z points towards the camera
+    g0, g1, g2 = guide.R[:, 0].tolist()
+    gz = g0 * z0 + g1 * z1 + g2 * z2
+    x0, x1, x2 = g0 - gz * z0, g1 - gz * z1, g2 - gz * z2
+    nx = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+    x0, x1, x2 = x0 / nx, x1 / nx, x2 / nx
+    y0, y1, y2 = z1 * x2 - z2 * x1, z2 * x0 - z0 * x2, z0 * x1 - z1 * x0
+    # The dots' rays cut with the plane, in the plane's (ex, ey, ez) axes; then a rigid 2D fit.
+    qx, qy, qz = [], [], []
+    for u, v in np.asarray(dots_n, dtype=np.float64).tolist():
+        sc = plane.d_mm / (u * n0 + v * n1 + n2)
+        p0, p1, p2 = u * sc, v * sc, sc
+        qx.append(p0 * x0 + p1 * x1 + p2 * x2)
+        qy.append(p0 * y0 + p1 * y1 + p2 * y2)
+        qz.append(p0 * z0 + p1 * z1 + p2 * z2)
     bx, by = np.asarray(board_xy, dtype=np.float64).T.tolist()
     k = len(qx)
     qmx, qmy, bmx, bmy = sum(qx) / k, sum(qy) / k, sum(bx) / k, sum(by) / k
@@ -185,10 +188,12 @@ def pose_on_plane(plane: Plane, dots_n: np.ndarray, board_xy: np.ndarray, guide:
     phi = math.atan2(cross, dot)
     c, s = math.cos(phi), math.sin(phi)
     off_x, off_y = qmx - (c * bmx - s * bmy), qmy - (s * bmx + c * bmy)
-    ex2 = c * ex + s * ey
-    r = np.empty((3, 3))
-    r[:, 0], r[:, 1], r[:, 2] = ex2, _cross(ez, ex2), ez
-    t = off_x * ex + off_y * ey + (sum((q3 @ ez).tolist()) / k) * ez
+    e0, e1, e2 = c * x0 + s * y0, c * x1 + s * y1, c * x2 + s * y2
+    f0, f1, f2 = z1 * e2 - z2 * e1, z2 * e0 - z0 * e2, z0 * e1 - z1 * e0
+    off_z = sum(qz) / k
+    r = np.array([[e0, f0, z0], [e1, f1, z1], [e2, f2, z2]])
+    t = np.array([off_x * x0 + off_y * y0 + off_z * z0, off_x * x1 + off_y * y1 + off_z * z1,
+                  off_x * x2 + off_y * y2 + off_z * z2])
     return Pose(r, t)
 
 
