@@ -156,3 +156,14 @@ gcs = "udpout:127.0.0.1:{ground.port}"
     assert ground.heartbeats[(1, 1)] >= DURATION_S - 4, ground.heartbeats
     assert ground.heartbeats[(1, 100)] >= DURATION_S - 5, ground.heartbeats
     assert ground.types["TUNNEL"] >= 2.0 * (DURATION_S - 5), ground.types
+
+    # ... and the offloaded log post-processes into the scenario's motion (truth from /sim/truth)
+    seg = files[0].parent
+    r = subprocess.run([sys.executable, "-m", "aerodisp", "process", str(seg), "--out", str(tmp_path / "report"),
+                        "--no-plots"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    axes = json.loads((tmp_path / "report" / "results.json").read_text())["targets"][0]["axes"]
+    x, y, _z = axes
+    assert abs(x["freq_hz"] / 0.504 - 1) < 0.01 and abs(y["freq_hz"] / 1.007 - 1) < 0.01, axes
+    assert x["rmse_mm"] < 0.5 and y["rmse_mm"] < 0.5, axes
+    assert x["coverage"] > 0.95 and y["coverage"] > 0.95, axes
