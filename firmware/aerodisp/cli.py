@@ -23,6 +23,7 @@ COMMAND_MODULES = (
     "aerodisp.analysis.cli",  # process
     "aerodisp.ground.cli",  # ground
     "aerodisp.doctor",  # doctor
+    "aerodisp.benchcmd",  # bench
 )
 
 
