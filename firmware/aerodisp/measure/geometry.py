@@ -199,9 +199,15 @@ def pose_on_plane(plane: Plane, dots_n: np.ndarray, board_xy: np.ndarray, guide:
 
 def reprojection_rms(pose: Pose, board_xy: np.ndarray, dots_n: np.ndarray) -> float:
     """RMS distance, in normalized units, between the dots seen and the dots the pose predicts."""
-    pc = np.asarray(board_xy, dtype=np.float64) @ pose.R[:, :2].T + pose.t  # board z = 0
-    err = pc[:, :2] / pc[:, 2:3] - dots_n
-    return math.sqrt(float(np.vdot(err, err)) / len(err))
+    (r00, r01, _), (r10, r11, _), (r20, r21, _) = pose.R.tolist()
+    t0, t1, t2 = pose.t.tolist()
+    sq = 0.0
+    for (bx, by), (u, v) in zip(np.asarray(board_xy, dtype=np.float64).tolist(),
+                                np.asarray(dots_n, dtype=np.float64).tolist(), strict=True):
+        z = r20 * bx + r21 * by + t2  # board z = 0
+        eu, ev = (r00 * bx + r01 * by + t0) / z - u, (r10 * bx + r11 * by + t1) / z - v
+        sq += eu * eu + ev * ev
+    return math.sqrt(sq / len(dots_n))
 
 
 def project_board(pose: Pose, pts_board: np.ndarray) -> np.ndarray:

@@ -305,7 +305,7 @@ class Pipeline:
         self._drain_track_events(t_ns)
         m = Measurement(t_mono_ns=t_ns, seq=frame.seq, targets=samples, board_ok=board_ok,
                         board_reproj_px=reproj_px,
-                        cam_pos_board_mm=tuple(float(v) for v in pose.cam_pos_board_mm) if pose else None,
+                        cam_pos_board_mm=tuple(pose.cam_pos_board_mm.tolist()) if pose else None,
                         method=cfg.method)
         m.latency_ns = time.perf_counter_ns() - t0
         return m
