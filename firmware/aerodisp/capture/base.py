@@ -50,3 +50,16 @@ class FrameSource(Protocol):
     def stats(self) -> dict[str, int]:
         """Counters: frames, dropped, unpaired, unreadable."""
         ...
+
+
+class SourceCounters:
+    """The counters every frame source keeps, read through `stats` (a copy)."""
+
+    COUNTERS = ("frames", "dropped", "unpaired", "unreadable")
+
+    def _reset_stats(self) -> None:
+        self._stats = dict.fromkeys(self.COUNTERS, 0)
+
+    @property
+    def stats(self) -> dict[str, int]:
+        return dict(self._stats)

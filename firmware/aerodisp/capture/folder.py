@@ -31,7 +31,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from aerodisp.capture.base import CaptureError, Frame
+from aerodisp.capture.base import CaptureError, Frame, SourceCounters
 from aerodisp.config import ConfigError
 from aerodisp.measure.camera import CameraModel
 
@@ -234,7 +234,7 @@ def read_rig(path: Path) -> tuple[CameraModel, float]:
     return cam, float(unit)
 
 
-class FolderSource:
+class FolderSource(SourceCounters):
     """Replays a frame folder as a FrameSource, in rgb.txt order."""
 
     def __init__(self, path: str | Path):
@@ -248,11 +248,7 @@ class FolderSource:
         self.pairs = self._pair()
         self.unreadable_files: list[str] = []
         self._closed = False
-        self._stats = {"frames": 0, "dropped": 0, "unpaired": 0, "unreadable": 0}
-
-    @property
-    def stats(self) -> dict[str, int]:
-        return dict(self._stats)
+        self._reset_stats()
 
     @property
     def targets_path(self) -> Path:
@@ -291,7 +287,7 @@ class FolderSource:
     def frames(self) -> Iterator[Frame]:
         """One pass over the folder; stats and unreadable_files count this pass."""
         w, h = self.camera.width, self.camera.height
-        self._stats = dict.fromkeys(self._stats, 0)
+        self._reset_stats()
         self.unreadable_files = []
         for seq, ((t_ns, ts, rel, _line), j) in enumerate(zip(self.rgb_index, self.pairs, strict=True)):
             if self._closed:

@@ -19,7 +19,7 @@ from datetime import timedelta
 
 import numpy as np
 
-from aerodisp.capture.base import CaptureError, Frame
+from aerodisp.capture.base import CaptureError, Frame, SourceCounters
 from aerodisp.measure.camera import CameraModel, CameraProfile
 
 NO_DEVICE_HELP = ("no OAK device found (depthai saw none on USB): check the cable and power, and that the udev "
@@ -54,7 +54,7 @@ def frame_from_messages(rgb_msg, depth_msg, camera: CameraModel, dai=None) -> Fr
                  depth_skew_ns=skew)
 
 
-class OakSource:
+class OakSource(SourceCounters):
     def __init__(self, profile: CameraProfile, fps: float = 30.0, ir_dot_intensity: float = 0.8,
                  device_id: str | None = None):
         self._dai = dai = _import_depthai()
@@ -65,7 +65,7 @@ class OakSource:
             raise CaptureError(NO_DEVICE_HELP if not device_id else f"OAK device {device_id} not found")
         self.profile = profile
         self.fps = fps
-        self._stats = {"frames": 0, "dropped": 0, "unpaired": 0, "unreadable": 0}
+        self._reset_stats()
         self._last_seq: int | None = None
         self._closed = False
         try:
@@ -124,10 +124,6 @@ class OakSource:
             self._last_seq = seq
             self._stats["frames"] += 1
             yield frame_from_messages(rgb_msg, depth_msg, self.camera, self._dai)
-
-    @property
-    def stats(self) -> dict[str, int]:
-        return dict(self._stats)
 
     def close(self) -> None:
         self._closed = True

@@ -20,13 +20,13 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from aerodisp import messages
-from aerodisp.capture.base import CaptureError, Frame
+from aerodisp.capture.base import CaptureError, Frame, SourceCounters
 from aerodisp.sim.render import Renderer
 from aerodisp.sim.scenario import Scenario
 from aerodisp.timebase import NS_PER_S, now_ns
 
 
-class SimSource:
+class SimSource(SourceCounters):
     def __init__(self, scenario: Scenario, seed: int | None = None, realtime: bool = True,
                  epoch_ns: int | None = None, duration_s: float | None = None):
         self.scenario = scenario
@@ -40,11 +40,7 @@ class SimSource:
             raise CaptureError(f"sim: duration must be > 0 s, got {self.duration_s}")
         self.epoch_ns = now_ns() if epoch_ns is None else int(epoch_ns)
         self._closed = False
-        self._stats = {"frames": 0, "dropped": 0, "unpaired": 0, "unreadable": 0}
-
-    @property
-    def stats(self) -> dict[str, int]:
-        return dict(self._stats)
+        self._reset_stats()
 
     @property
     def n_frames(self) -> int | None:
