@@ -118,6 +118,14 @@ class RawImage:
     pixels: np.ndarray
 
 
+def _read_cdr_string(p: memoryview, off: int) -> tuple[str, int]:
+    """A CDR string at `off` (u32 length with the NUL, bytes, NUL): its text and the next aligned offset."""
+    (n,) = struct.unpack_from("<I", p, off)
+    text = bytes(p[off + 4: off + 4 + n - 1]).decode()
+    off += 4 + n
+    return text, off + _pad4(off)
+
+
 def decode_raw_image(buf: bytes) -> RawImage:
     """Inverse of encode_raw_image; ValueError on a malformed buffer."""
     if len(buf) < 4 + 8 + 4 or buf[:4] != _CDR_LE:
@@ -125,17 +133,9 @@ def decode_raw_image(buf: bytes) -> RawImage:
     p = memoryview(buf)[4:]
     try:
         sec, nsec = struct.unpack_from("<iI", p, 0)
-        off = 8
-        (n,) = struct.unpack_from("<I", p, off)
-        frame_id = bytes(p[off + 4: off + 4 + n - 1]).decode()
-        off += 4 + n
-        off += _pad4(off)
+        frame_id, off = _read_cdr_string(p, 8)
         w, h = struct.unpack_from("<II", p, off)
-        off += 8
-        (n,) = struct.unpack_from("<I", p, off)
-        encoding = bytes(p[off + 4: off + 4 + n - 1]).decode()
-        off += 4 + n
-        off += _pad4(off)
+        encoding, off = _read_cdr_string(p, off + 8)
         step, n = struct.unpack_from("<II", p, off)
         off += 8
         data = bytes(p[off: off + n])
