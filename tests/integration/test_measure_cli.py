@@ -11,12 +11,17 @@ ROOT = Path(__file__).resolve().parents[2]
 AERODISP = [sys.executable, "-m", "aerodisp"]
 
 
-def test_measure_folder_with_a_corrupt_png(tmp_path):
-    d = tmp_path / "clip"
-    r = subprocess.run([*AERODISP, "sim", "record", str(d), "--scenario",
-                        str(ROOT / "hw/scenarios/table3_4_uav_3c.toml"), "--duration", "0.5"],
+def _record(folder: Path, duration_s: float) -> None:
+    """A short Table 3.4 clip rendered into a frame folder by the real CLI."""
+    r = subprocess.run([*AERODISP, "sim", "record", str(folder), "--scenario",
+                        str(ROOT / "hw/scenarios/table3_4_uav_3c.toml"), "--duration", str(duration_s)],
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
+
+
+def test_measure_folder_with_a_corrupt_png(tmp_path):
+    d = tmp_path / "clip"
+    _record(d, 0.5)
     lines = [ln for ln in (d / "rgb.txt").read_text().splitlines() if ln and not ln.startswith("#")]
     bad = d / lines[5].split()[1]
     bad.write_bytes(b"not a png")
@@ -42,10 +47,7 @@ def test_measure_folder_with_a_corrupt_png(tmp_path):
 
 def test_bad_index_line_and_missing_rig_are_one_line_errors(tmp_path):
     d = tmp_path / "clip"
-    r = subprocess.run([*AERODISP, "sim", "record", str(d), "--scenario",
-                        str(ROOT / "hw/scenarios/table3_4_uav_3c.toml"), "--duration", "0.1"],
-                       capture_output=True, text=True, timeout=120)
-    assert r.returncode == 0, r.stderr
+    _record(d, 0.1)
     text = (d / "rgb.txt").read_text().splitlines()
     first = next(i for i, ln in enumerate(text) if ln and not ln.startswith("#"))
     text[first] = "garbage-without-a-path"

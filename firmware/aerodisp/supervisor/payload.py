@@ -90,6 +90,7 @@ class Payload:
         self._targets_text = ""
         self._pipeline = None
         self.config_error = ""
+        self._last_summary = None
 
     # ------------------------------------------------------------------ building
     def _make_source(self) -> FrameSource:
@@ -201,7 +202,7 @@ class Payload:
         with self._downlink_lock:
             self.downlink.tick(t_ns)
             summary = self.downlink.summary()
-        if summary is not None and self.recorder is not None and getattr(self, "_last_summary", None) is not summary:
+        if summary is not None and self.recorder is not None and self._last_summary is not summary:
             self._last_summary = summary
             self.recorder.put(summary)
 
