@@ -4,12 +4,13 @@
 frames are off (full_frame_hz = 0): they are not part of the reference workload.
 
 logger_cpu_ms_per_s: CPU of the writer thread (time.thread_time in that thread, which is all the
-    logging work: crops, encoding, zstd-1, CRC, sha256, write, fsync) per second of data.
+    logging work: crops, encoding, zstd-1, CRC-32s, write, fsync) per second of data.
 logger_process_cpu_ms_per_s: the whole process (adds the synthetic producer), for comparison.
 logger_mb_per_s: bytes written to disk per second of data (MB = 1e6 bytes).
-logger_zstd_floor_ms_per_s: CPU of zstd-1 + CRC32 (the writer's, ISA-L: mcap_shims.crc32) + sha256 alone
-    over the same chunks, measured right after each trial: the part no Python change can remove, and a
-    gauge of how loaded the machine was.
+logger_zstd_floor_ms_per_s: CPU of zstd-1 + the two CRC-32s the writer runs (ISA-L: mcap_shims.crc32; of each
+    chunk's data and of the compressed bytes written, the file's check value) alone over the same chunks,
+    in one continuous loop right after each trial: the part no Python change can remove, and a gauge of
+    how loaded the machine was. (Until the sha256 left the writer it was included here: ~3.5 ms/s more.)
 
 Three trials of 5 s; the CPU figures are the minimum over the trials (on a shared 2-core machine
 other processes only ever add to a thread's CPU time, through cache and core contention), the
@@ -18,7 +19,6 @@ median is reported beside it (logger_cpu_ms_per_s_median).
 
 from __future__ import annotations
 
-import hashlib
 import shutil
 import tempfile
 import time
@@ -47,7 +47,7 @@ def _floor_ms(d: Path, data_s: float) -> float:
     cctx = zstandard.ZstdCompressor(level=1)
     t0 = time.thread_time()
     for x in raw:
-        hashlib.sha256(cctx.compress(x))
+        mcap_shims.crc32(cctx.compress(x))
         mcap_shims.crc32(x)
     return (time.thread_time() - t0) * 1000 / data_s
 

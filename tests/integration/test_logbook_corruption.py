@@ -118,7 +118,7 @@ def test_logs_repair_damaged_rebuilds_a_closed_file(recorded, tmp_path, capsys):
     assert m["status"] == "repaired" and m["files"][0]["status"] == "repaired"
     assert (f.parent / (f.name + ".partial")).exists()
     assert m["files"][0]["messages"] == total - n_lost == read_indexed(f)[0]
-    assert main_quiet(["logs", "verify", str(logs)], capsys) == 0  # sha256 in the manifest is the new file's
+    assert main_quiet(["logs", "verify", str(logs)], capsys) == 0  # the manifest's crc32 is the new file's
 
 
 def main_quiet(argv, capsys) -> int:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import subprocess
 import uuid
+import zlib
 from dataclasses import replace
 from pathlib import Path
 
@@ -18,7 +19,6 @@ from logbook_checks import manifest, read_indexed, read_stream
 
 from aerodisp import messages
 from aerodisp.config import LogbookConfig
-from aerodisp.logbook.mcapfile import sha256_file
 from aerodisp.logbook.recorder import Recorder
 from aerodisp.logbook.synth import Workload, feed, session
 
@@ -107,7 +107,7 @@ def test_reserve_reached_stops_cleanly_and_refuses_new_segments(small_fs):
         f = seg / entry["name"]
         n_idx, stats = read_indexed(f)  # closed with its index
         assert n_idx == entry["messages"] == stats["messages"] > 0
-        assert sha256_file(f) == entry["sha256"]
+        assert f"{zlib.crc32(f.read_bytes()):08x}" == entry["crc32"]
 
 
 def test_enospc_is_caught_file_sealed_and_readable(small_fs):
@@ -129,7 +129,7 @@ def test_enospc_is_caught_file_sealed_and_readable(small_fs):
     assert m["status"] == "complete" and "ENOSPC" in m["reason_stopped"], m
     (entry,) = m["files"]
     f = seg / entry["name"]
-    assert entry["status"] == "sealed" and sha256_file(f) == entry["sha256"]
+    assert entry["status"] == "sealed" and f"{zlib.crc32(f.read_bytes()):08x}" == entry["crc32"]
     n_stream, meas, clean = read_stream(f)
     assert clean and 0 < n_stream <= entry["messages"]  # readable to its footer; the unsynced tail is gone
     assert len(meas) > 0.1 * FEED_S * 60

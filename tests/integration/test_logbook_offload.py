@@ -1,10 +1,13 @@
 """Offload over real HTTP on 127.0.0.1 (ephemeral port): `logs serve` lists and serves only
-finished segments, honours Range, refuses writes; `logs pull` copies with a sha256 check, resumes
-a partial copy with a Range request, and never fetches a segment still being written."""
+finished segments, honours Range, refuses writes, computes each closed file's sha256 on first
+listing (checked against the CRC-32 the recorder wrote) and caches it in the manifest; `logs pull`
+copies with a sha256 check, resumes a partial copy with a Range request, never fetches a segment
+still being written, and refuses a file damaged on the card since it was closed."""
 
 from __future__ import annotations
 
 import hashlib
+import json
 import threading
 import urllib.error
 import urllib.request
@@ -120,3 +123,50 @@ def test_pull_from_nowhere_is_one_line(tmp_path, capsys):
     assert main(["logs", "pull", "http://127.0.0.1:9/", str(tmp_path / "x"), "--timeout", "2"]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "127.0.0.1:9" in err, err
+
+
+def _index(url: str) -> list[dict]:
+    with urllib.request.urlopen(f"{url}/segments.json", timeout=10) as r:
+        return json.loads(r.read())
+
+
+def test_sha256_is_computed_on_first_listing_and_cached_in_the_manifest(payload):
+    d, url, _rec, _ = payload
+    segs = sorted(p for p in d.iterdir() if p.is_dir() and json.loads((p / "manifest.json").read_text())["status"]
+                  == "complete")
+    assert len(segs) == 2
+    for seg in segs:  # as the recorder left them: CRC-32 only
+        assert all(f["sha256"] is None and len(f["crc32"]) == 8
+                   for f in json.loads((seg / "manifest.json").read_text())["files"])
+    index = _index(url)
+    assert [s["name"] for s in index] == [p.name for p in segs]
+    for s_ in index:
+        cached = {f["name"]: f for f in json.loads((d / s_["name"] / "manifest.json").read_text())["files"]}
+        for f in s_["files"]:
+            want = hashlib.sha256((d / s_["name"] / f["name"]).read_bytes()).hexdigest()
+            assert f["sha256"] == want == cached[f["name"]]["sha256"] and "damaged" not in f
+    mtimes = [(p / "manifest.json").stat().st_mtime_ns for p in segs]
+    assert _index(url) == index  # the second listing reads the cache: manifests untouched
+    assert [(p / "manifest.json").stat().st_mtime_ns for p in segs] == mtimes
+
+
+def test_a_file_damaged_on_the_card_is_listed_as_such_and_refused_by_pull(payload, tmp_path, capsys):
+    d, url, _rec, _ = payload
+    seg = sorted(p for p in d.iterdir() if p.is_dir())[0]
+    f = seg / "part-000.mcap"
+    data = bytearray(f.read_bytes())
+    data[len(data) // 2] ^= 0x01  # one bit flipped on the card after the file was closed
+    f.write_bytes(bytes(data))
+    (entry,) = [x for x in _index(url) if x["name"] == seg.name][0]["files"]
+    assert entry["sha256"] is None and "crc32" in entry["damaged"] and "differs" in entry["damaged"]
+    assert json.loads((seg / "manifest.json").read_text())["files"][0]["sha256"] is None  # nothing cached
+    dest = tmp_path / "ground"
+    assert main(["logs", "pull", url, str(dest)]) == 2
+    cap = capsys.readouterr()
+    err = cap.err.strip()
+    assert len(err.splitlines()) == 1 and f"{seg.name}/part-000.mcap" in err and "1 other file(s) copied" in err, err
+    assert not (dest / seg.name / "manifest.json").exists() and not (dest / seg.name / "part-000.mcap").exists()
+    other = sorted(p for p in d.iterdir() if p.is_dir())[1]
+    assert (dest / other.name / "part-000.mcap").read_bytes() == (other / "part-000.mcap").read_bytes()
+    assert main(["logs", "verify", str(f)]) == 1
+    assert "crc32" in capsys.readouterr().out

@@ -1,11 +1,13 @@
 """The Recorder's contract: channels from the catalogue, SessionInfo first in every file, records
 outside a segment discarded and counted, bounded non-blocking queue, timed flush bounding what is
-not yet on disk, rotation into several closed, indexed files with their sha256 in the manifest."""
+not yet on disk, rotation into several closed, indexed files with their CRC-32 in the manifest
+(no sha256 in flight: `logs serve` adds it)."""
 
 from __future__ import annotations
 
 import json
 import time
+import zlib
 from dataclasses import replace
 from pathlib import Path
 
@@ -13,7 +15,6 @@ from mcap.reader import make_reader
 
 from aerodisp import messages
 from aerodisp.config import LogbookConfig
-from aerodisp.logbook.mcapfile import sha256_file
 from aerodisp.logbook.recorder import Recorder
 from aerodisp.logbook.scan import scan
 from aerodisp.logbook.synth import Workload, feed, feed_fast, session
@@ -23,6 +24,11 @@ BASE = replace(LogbookConfig(), reserve_mb=0.0, record_on_start=False, full_fram
 
 def _manifests(d: Path) -> list[dict]:
     return [json.loads(p.read_text()) for p in sorted(d.glob("*/manifest.json"))]
+
+
+def _crc32(f: Path) -> str:
+    """The file's CRC-32 by an independent implementation (zlib), as the manifest spells it."""
+    return f"{zlib.crc32(f.read_bytes()):08x}"
 
 
 def _read(f: Path):
@@ -60,7 +66,7 @@ def test_segments_channels_session_and_idle_discard(tmp_path):
     assert by_topic["/sim/truth"].metadata == {"simulated": "true"}
     got = [messages.decode_json(messages.SimTruth, m.data) for t, m in msgs if t == "/sim/truth"]
     assert got == [truth]
-    assert ms[0]["files"][0]["sha256"] == sha256_file(f)
+    assert ms[0]["files"][0]["crc32"] == _crc32(f) and ms[0]["files"][0]["sha256"] is None
 
 
 def test_queue_is_bounded_and_drops_are_counted(tmp_path):
@@ -105,7 +111,7 @@ def test_rotation_makes_closed_indexed_files_without_gaps(tmp_path):
     meas_total, prev_last = 0, None
     for e in m["files"]:
         f = tmp_path / m["name"] / e["name"]
-        assert e["status"] == "closed" and e["sha256"] == sha256_file(f) and e["size_bytes"] == f.stat().st_size
+        assert e["status"] == "closed" and e["crc32"] == _crc32(f) and e["size_bytes"] == f.stat().st_size
         summary, msgs = _read(f)
         assert summary.statistics.message_count == e["messages"] == len(msgs)
         assert msgs[0][0] == "/session/info"  # config + calibration at the start of each file

@@ -99,7 +99,7 @@ def _cmd_info(a) -> int:
 
 def _cmd_verify(a) -> int:
     from aerodisp.logbook import manifest as mf
-    from aerodisp.logbook.mcapfile import sha256_file
+    from aerodisp.logbook.digests import file_digests
     from aerodisp.logbook.paths import log_files
     from aerodisp.logbook.scan import scan
 
@@ -115,8 +115,12 @@ def _cmd_verify(a) -> int:
             entry = {e.name: e for e in mf.load(f.parent).files}.get(f.name)
         except ConfigError:
             entry = None
-        if entry and entry.sha256 and sha256_file(f) != entry.sha256:
-            problems.append("sha256 differs from the manifest")
+        if entry and (entry.crc32 or entry.sha256):
+            crc, sha = file_digests(f, sha256=bool(entry.sha256))
+            if entry.crc32 and crc != entry.crc32:
+                problems.append(f"crc32 {crc} differs from the manifest's {entry.crc32}")
+            if entry.sha256 and sha != entry.sha256:
+                problems.append("sha256 differs from the manifest")
         state = "OK" if not problems else "DAMAGED"
         print(f"{f}: {state}: {rep.chunks_ok} chunks with good CRC, {rep.messages} messages")
         for p in problems:
@@ -204,7 +208,7 @@ def register(subparsers) -> None:
     q = add("info", _cmd_info, "one segment or file in detail")
     q.add_argument("path", help="segment folder, .mcap file or log directory")
     q.add_argument("--gap-s", type=float, default=0.5)
-    q = add("verify", _cmd_verify, "check every chunk's CRC and the manifest's sha256; report lost spans")
+    q = add("verify", _cmd_verify, "check every chunk's CRC, the file's CRC-32 (and sha256 once served) against the manifest; report lost spans")
     q.add_argument("path")
     q = add("export", _cmd_export, "measurement records to CSV (t_s,target,x_mm,y_mm,z_mm,valid,...)")
     q.add_argument("path")
@@ -216,7 +220,7 @@ def register(subparsers) -> None:
     q.add_argument("dir")
     q.add_argument("--port", type=int, default=8080)
     q.add_argument("--host", default="0.0.0.0")
-    q = add("pull", _cmd_pull, "copy finished segments from `logs serve`, resuming, sha256-checked")
+    q = add("pull", _cmd_pull, "copy finished segments from `logs serve`, resuming, sha256-checked (damaged files refused)")
     q.add_argument("url")
     q.add_argument("dest")
     q.add_argument("--timeout", type=float, default=30.0)

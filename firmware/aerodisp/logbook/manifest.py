@@ -2,8 +2,10 @@
 
 Status: "recording" while written (and after a crash, until repaired), "complete" once every file
 is closed with its index, "repaired" when unfinished files were rebuilt at start-up. Files carry
-size and sha256 once closed. The manifest is replaced atomically (write, fsync, rename, fsync dir),
-so a power cut leaves the old or the new one, never half of one.
+size and the CRC-32 of their bytes once closed; the sha256 is added by `logs serve` the first time
+a finished file is asked for (offload.ensure_sha256), not computed in flight. The manifest is
+replaced atomically (write, fsync, rename, fsync dir), so a power cut leaves the old or the new
+one, never half of one.
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ class FileEntry:
     t_last_ns: int | None = None
     messages: int | None = None
     note: str = ""
+    crc32: str | None = None  # 8 hex digits, of the whole file as closed (digests.crc_hex)
 
 
 @dataclass

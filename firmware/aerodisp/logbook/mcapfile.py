@@ -1,9 +1,9 @@
 """One MCAP log file being written: zstd chunks, channels registered on first use, a timed
-flush + fsync that bounds what a power cut can lose, and the sha256 of what was written."""
+flush + fsync that bounds what a power cut can lose, and the CRC-32 of what was written (the
+sha256 for the ground copy is computed at offload: digests)."""
 
 from __future__ import annotations
 
-import hashlib
 import os
 import struct
 from pathlib import Path
@@ -13,23 +13,24 @@ from mcap.writer import CompressionType, IndexType, Writer
 from aerodisp import __version__
 from aerodisp.logbook import mcap_shims
 from aerodisp.logbook.channels import ChannelSpec
+from aerodisp.logbook.digests import crc_hex
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 LIBRARY = f"aerodisp/{__version__}"
 
 
-class _HashingFile:
-    """What mcap's Writer writes to: counts and hashes every byte on its way to the file, so
-    tell() needs no syscall and the sha256 is ready when the file closes."""
+class _CheckedFile:
+    """What mcap's Writer writes to: counts every byte and runs the CRC-32 over it on its way to the
+    file, so tell() needs no syscall and the file's check value is ready when it closes."""
 
     def __init__(self, path: Path) -> None:
         self.raw = open(path, "xb", buffering=1024 * 1024)  # x: never clobber an existing log
-        self.sha = hashlib.sha256()
+        self.crc = 0
         self.pos = 0
 
     def write(self, data: bytes) -> int:
         self.raw.write(data)  # first: a failed write must not be counted as written
-        self.sha.update(data)
+        self.crc = mcap_shims.crc32(data, self.crc)
         self.pos += len(data)
         return len(data)
 
@@ -43,7 +44,7 @@ class _HashingFile:
 class LogFile:
     def __init__(self, path: Path, chunk_size_bytes: int) -> None:
         self.path = path
-        self._out = _HashingFile(path)
+        self._out = _CheckedFile(path)
         self._w = Writer(self._out, chunk_size=chunk_size_bytes, compression=CompressionType.ZSTD,
                          index_types=IndexType.ALL)
         self._add = mcap_shims.FastAdd(self._w) if mcap_shims.speed_up(self._w) else self._stock_add
@@ -93,13 +94,13 @@ class LogFile:
         self.synced_bytes = self._out.pos
 
     def close(self) -> tuple[int, str]:
-        """Write index + footer, fsync, close; returns (size_bytes, sha256 hex)."""
+        """Write index + footer, fsync, close; returns (size_bytes, CRC-32 hex of the whole file)."""
         self._w.finish()
         self._out.flush()
         os.fsync(self._out.raw.fileno())
         self._out.raw.close()
         self.closed = True
-        return self._out.pos, self._out.sha.hexdigest()
+        return self._out.pos, crc_hex(self._out.crc)
 
     def abandon(self) -> None:
         """After a write error: drop what is buffered, cut the file back to the last synced record
@@ -129,10 +130,3 @@ def seal_truncated(path: Path, good_bytes: int) -> None:
     finally:
         os.close(fd)
 
-
-def sha256_file(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        while block := f.read(1024 * 1024):
-            h.update(block)
-    return h.hexdigest()

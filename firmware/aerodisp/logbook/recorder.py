@@ -32,7 +32,8 @@ from aerodisp.logbook import fastjson, images, mcap_shims
 from aerodisp.logbook import manifest as mf
 from aerodisp.logbook import storage as st
 from aerodisp.logbook.control import StorageStatus
-from aerodisp.logbook.mcapfile import LogFile, sha256_file
+from aerodisp.logbook.digests import crc32_file
+from aerodisp.logbook.mcapfile import LogFile
 from aerodisp.logbook.repair import repair_unfinished as _repair_dir
 from aerodisp.timebase import NS_PER_S, now_ns
 
@@ -399,14 +400,15 @@ class Recorder:
         self._write_record(replace(self._session, t_mono_ns=now_ns(), segment=seg.path.name))
         seg.file.sync()
 
-    def _entry_of(self, f: LogFile, status: str, size: int, sha: str | None, note: str = "") -> mf.FileEntry:
-        return mf.FileEntry(f.path.name, status, size, sha, f.t_first_ns, f.t_last_ns, sum(f.counts.values()), note)
+    def _entry_of(self, f: LogFile, status: str, size: int, crc: str | None, note: str = "") -> mf.FileEntry:
+        return mf.FileEntry(f.path.name, status, size, None, f.t_first_ns, f.t_last_ns, sum(f.counts.values()), note,
+                            crc32=crc)
 
     def _close_file(self) -> None:
         seg = self._seg
         f = seg.file
-        size, sha = f.close()
-        seg.manifest.files[-1] = self._entry_of(f, mf.FILE_CLOSED, size, sha)
+        size, crc = f.close()
+        seg.manifest.files[-1] = self._entry_of(f, mf.FILE_CLOSED, size, crc)
         self._written_bytes += size
         seg.file = None
         mf.save(seg.path, seg.manifest)
@@ -493,7 +495,7 @@ class Recorder:
             try:
                 f.abandon()
                 size = os.path.getsize(f.path)
-                entry = self._entry_of(f, mf.FILE_SEALED, size, sha256_file(f.path), note)
+                entry = self._entry_of(f, mf.FILE_SEALED, size, crc32_file(f.path), note)
             except OSError as e2:
                 entry = self._entry_of(f, mf.FILE_WRITING, f.synced_bytes, None, f"{note}; sealing failed: {e2.strerror}")
             seg.manifest.files[-1] = entry

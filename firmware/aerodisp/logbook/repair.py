@@ -25,7 +25,7 @@ class RepairResult:
     path: Path
     report: ScanReport
     size_bytes: int
-    sha256: str
+    crc32: str
 
     def line(self) -> str:
         r = self.report
@@ -58,13 +58,13 @@ def rebuild(src: Path, dst: Path, chunk_size_bytes: int, zstd: int) -> RepairRes
 
     try:
         report = scan(src, copy)
-        size, sha = out.close()
+        size, crc = out.close()
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
     os.replace(tmp, dst)
     mf.fsync_dir(dst.parent)
-    return RepairResult(dst, report, size, sha)
+    return RepairResult(dst, report, size, crc)
 
 
 def repair_file(path: Path, chunk_size_bytes: int, zstd: int, force: bool = False) -> RepairResult | None:
@@ -134,10 +134,10 @@ def repair_segment(seg: Path, chunk_size_bytes: int, zstd: int, damaged: bool = 
         changed = True
         lines.append(res.line())
         r = res.report
-        entries[name] = mf.FileEntry(name, mf.FILE_REPAIRED, res.size_bytes, res.sha256, r.t_first_ns,
+        entries[name] = mf.FileEntry(name, mf.FILE_REPAIRED, res.size_bytes, None, r.t_first_ns,
                                      r.t_last_ns, r.messages,
                                      note=f"rebuilt from {name}{PARTIAL_SUFFIX}: {r.chunks_bad} bad chunk(s), "
-                                          f"torn at {r.torn_at}")
+                                          f"torn at {r.torn_at}", crc32=res.crc32)
     if not changed:
         return lines
     m.files = [entries[n] for n in sorted(entries)]
