@@ -1,6 +1,7 @@
 """The mcap 1.6.0 shims: chunks really are zstd level 1 (byte-identical to zstandard's level-1
 output, and not to level 3), other threads keep mcap's level 3, and the fast message path writes
-exactly the bytes the stock writer writes."""
+exactly the bytes the stock writer writes, also for messages encoded in place in the chunk buffer
+(and a message whose encoding fails is taken back without a trace)."""
 
 from __future__ import annotations
 
@@ -21,7 +22,7 @@ def _image_messages(n: int) -> list[bytes]:
     return [wl.rgb_pool[i % len(wl.rgb_pool)][40 + i % 50:104 + i % 50, 60:124].tobytes() for i in range(n)]
 
 
-def _write(msgs: list[bytes], fast: bool) -> bytes:
+def _write(msgs: list[bytes], fast: bool, in_place: bool = False) -> bytes:
     out = io.BytesIO()
     w = Writer(out, chunk_size=64 * 1024, compression=CompressionType.ZSTD)
     add = None
@@ -33,7 +34,13 @@ def _write(msgs: list[bytes], fast: bool) -> bytes:
     cid = w.register_channel("/img", "cdr", sid)
     for i, m in enumerate(msgs):
         t = 1_000_000_000 + i * 16_666_667
-        if add:
+        if add and in_place:
+            if i % 3 == 1:  # an encoding that fails half-way: taken back, the next message takes its place
+                view = add.reserve(cid, t, len(m) + 5, 99)
+                view[:3] = 7
+                add.cancel(cid)
+            add.reserve(cid, t, len(m), i)[:] = memoryview(m)
+        elif add:
             add(cid, t, m, i)
         else:
             w.add_message(cid, t, m, t, i)
@@ -88,6 +95,8 @@ def test_fast_message_path_writes_the_stock_writers_bytes():
     fast = _in_thread(lambda: _write(msgs, fast=True))
     assert fast == stock
     assert mcap_shims.shim_active()
+    in_place = _in_thread(lambda: _write(msgs, fast=True, in_place=True))
+    assert in_place == stock
 
 
 def test_chunk_crcs_from_the_fast_crc_are_zlibs():

@@ -174,29 +174,89 @@ def _tseq(x: Any) -> str:
     raise _Unsure
 
 
-_TEXT_HELPER = {int: "_ti", str: "_ts", bool: "_tb", float: "_tf", bytes: "_tbytes"}
+def _tfseq(x: Any) -> str:
+    """A list/tuple of floats (positions, quaternions): one %-format for all of it."""
+    t = type(x)
+    if t is tuple or t is list:
+        tpl = _SEQ_TPL.get(len(x))
+        if tpl is None:
+            tpl = _SEQ_TPL[len(x)] = "[" + ",".join(["%s"] * len(x)) + "]"
+        return tpl % tuple([e if type(e) is float and e - e == 0.0 else _tf(e) for e in x])
+    if x is None:
+        return "null"
+    raise _Unsure
 
 
-def _text_helper_for(tp: Any) -> str:
-    origin = typing.get_origin(tp)
-    if origin in (typing.Union, types.UnionType):
+_SEQ_TPL: dict[int, str] = {}
+
+
+def _union_arg(tp: Any) -> Any:
+    """T of `T | None`; tp itself when it is no such union; None for a wider union."""
+    if typing.get_origin(tp) in (typing.Union, types.UnionType):
         args = [a for a in typing.get_args(tp) if a is not type(None)]
-        return _text_helper_for(args[0]) if len(args) == 1 else "_tany"
+        return args[0] if len(args) == 1 else None
+    return tp
+
+
+def _field_expr(tp: Any, attr: str, scope: dict[str, Any], building: set[type]) -> str:
+    """A Python expression giving the JSON text of v.<attr> (or a value whose str() is that text: float
+    and int repr are done by the one %-format of the record), with the common exact type tested inline
+    and anything else handed to the checking helpers, which null None/NaN or raise _Unsure as before."""
+    x = f"(x := v.{attr})"
+    tp = _union_arg(tp)
+    if tp is float:
+        return f"(x if type({x}) is float and x - x == 0.0 else _tf(x))"
+    if tp is int:
+        return f"(x if type({x}) is int else _ti(x))"
+    if tp is str:
+        return f"(_str(x) if type({x}) is str else _ts(x))"
+    if tp is bool:
+        return f'("true" if {x} is True else "false" if x is False else _tb(x))'
+    if tp is bytes:
+        return f"_tbytes(v.{attr})"
+    origin = typing.get_origin(tp)
     if origin in (list, tuple):
-        return "_tseq"
-    return _TEXT_HELPER.get(tp, "_tany")
+        args = [a for a in typing.get_args(tp) if a is not Ellipsis]
+        if args and all(a is float for a in args):
+            return f"_tfseq(v.{attr})"
+        if len(set(args)) == 1 and dataclasses.is_dataclass(args[0]) and args[0] not in building:
+            name = _record_text(args[0], scope, building)
+            return (f'("[" + ",".join([{name}(e) if type(e) is {name}_cls else _tany(e) for e in x]) + "]" '
+                    f"if type({x}) is list or type(x) is tuple else _tseq(x))")
+        return f"_tseq(v.{attr})"
+    if isinstance(tp, type) and dataclasses.is_dataclass(tp) and tp not in building:
+        name = _record_text(tp, scope, building)
+        return f"({name}(x) if type({x}) is {name}_cls else _tany(x))"
+    return f"_tany(v.{attr})"
 
 
-def _compile_text(cls: type) -> Callable[[Any], str]:
+def _record_text(cls: type, scope: dict[str, Any], building: set[type]) -> str:
+    """Name in scope of the text function of a nested record class (compiled once, shared)."""
+    name = f"_text_{cls.__name__}"
+    if name not in scope:
+        scope[name] = _TEXT.get(cls) or _compile_text(cls, building)
+        scope[name + "_cls"] = cls
+    return name
+
+
+def _compile_text(cls: type, building: set[type] | None = None) -> Callable[[Any], str]:
+    """One function per record class: every field's text computed inline and put into a template of
+    the record's keys by one %-format (no concatenation chain, no call per float)."""
+    building = (building or set()) | {cls}
     hints = typing.get_type_hints(cls)
-    parts = []
+    scope: dict[str, Any] = {"_ti": _ti, "_ts": _ts, "_tb": _tb, "_tf": _tf, "_tbytes": _tbytes, "_tany": _tany,
+                             "_tseq": _tseq, "_tfseq": _tfseq, "_str": _str}
+    keys, exprs = [], []
     for i, f in enumerate(dataclasses.fields(cls)):
-        key = ("{" if i == 0 else ",") + _str(f.name) + ":"
-        parts.append(f"{key!r} + {_text_helper_for(hints[f.name])}(v.{f.name})")
-    body = " + ".join(parts) + ' + "}"' if parts else '"{}"'
-    src = f"def text(v):\n    return {body}\n"
-    scope = {"_ti": _ti, "_ts": _ts, "_tb": _tb, "_tf": _tf, "_tbytes": _tbytes, "_tany": _tany, "_tseq": _tseq}
+        keys.append((("{" if i == 0 else ",") + _str(f.name) + ":").replace("%", "%%") + "%s")
+        exprs.append(_field_expr(hints[f.name], f.name, scope, building))
+    if not keys:
+        src = 'def text(v):\n    return "{}"\n'
+    else:
+        scope["_tpl"] = "".join(keys) + "}"
+        src = "def text(v):\n    return _tpl % (\n" + "".join(f"        {e},\n" for e in exprs) + "    )\n"
     exec(compile(src, f"<fastjson text {cls.__name__}>", "exec"), scope)  # once per record class
+    _TEXT[cls] = scope["text"]
     return scope["text"]
 
 

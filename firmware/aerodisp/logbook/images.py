@@ -73,31 +73,44 @@ def encode_raw_image(t_ns: int, frame_id: str, encoding: str, pixels: np.ndarray
     return b"".join((_header(t_ns, frame_id, encoding, w, h), np.ascontiguousarray(pixels).data))
 
 
-def encode_mosaic(t_ns: int, frame_id: str, encoding: str, img: np.ndarray, x0s: list[int], y0s: list[int],
-                  w: int, h: int) -> np.ndarray:
-    """A RawImage of the tiles img[y0:y0+h, x0:x0+w] side by side (frame_id from mosaic_frame_id), each
-    tile copied once, straight from the frame into the message buffer (no intermediate mosaic, no
-    tobytes, no header + data concatenation). For "16UC1" img is depth in mm (as depth_to_16uc1 takes
-    it): cut into a tile row of its own dtype first, then cast into the buffer by the same OpenCV cast.
-    Returns the message as a 1-D uint8 array (a bytes-like buffer: len() is its size in bytes)."""
-    n = len(x0s)
+def mosaic_header(t_ns: int, frame_id: str, encoding: str, n: int, w: int, h: int) -> tuple[bytes, int]:
+    """(CDR header, whole message size in bytes) of a RawImage of n tiles of w x h side by side."""
     head = _header(t_ns, frame_id, encoding, n * w, h)
+    return head, len(head) + h * n * w * _BYTES_PER_PIXEL[encoding]
+
+
+def fill_mosaic(buf: np.ndarray, head: bytes, encoding: str, img: np.ndarray, x0s: list[int], y0s: list[int],
+                w: int, h: int) -> None:
+    """Write the message (`head` from mosaic_header, then the tiles img[y0:y0+h, x0:x0+w]) into buf, a
+    uint8 array of exactly the message's size (its place in an MCAP chunk, see mcap_shims), each tile
+    copied once, straight from the frame. For "16UC1" img is depth in mm (as depth_to_16uc1 takes it):
+    cut into a tile row of its own dtype first, then cast into the buffer by the same OpenCV cast."""
+    n = len(x0s)
     ch = _CHANNELS[encoding]
     shape = (h, n * w, ch) if ch > 1 else (h, n * w)
-    buf = np.empty(len(head) + h * n * w * _BYTES_PER_PIXEL[encoding], np.uint8)  # every byte written below:
-    buf[:len(head)] = np.frombuffer(head, np.uint8)  # no zero-fill (a bytearray's memset was 2 % of the writer)
+    buf[:len(head)] = np.frombuffer(head, np.uint8)
     out = buf[len(head):].view(_DTYPE[encoding]).reshape(shape)
     convert = encoding == "16UC1"  # 16UC1 tiles come from a depth frame in mm, whatever its dtype
     if convert and n == 1:  # one tile (a full frame): cast straight from the frame
         x0, y0 = x0s[0], y0s[0]
         _depth_cast(img[y0:y0 + h, x0:x0 + w], out)
-        return buf
+        return
     dst = np.empty((h, n * w), img.dtype) if convert else out
     for k in range(n):
         x0, y0 = x0s[k], y0s[k]
         dst[:, k * w:(k + 1) * w] = img[y0:y0 + h, x0:x0 + w]
     if convert:
         _depth_cast(dst, out)
+
+
+def encode_mosaic(t_ns: int, frame_id: str, encoding: str, img: np.ndarray, x0s: list[int], y0s: list[int],
+                  w: int, h: int) -> np.ndarray:
+    """A RawImage of the tiles img[y0:y0+h, x0:x0+w] side by side (frame_id from mosaic_frame_id) in a
+    buffer of its own (the recorder fills its place in the chunk instead: fill_mosaic). Returns the
+    message as a 1-D uint8 array (a bytes-like buffer: len() is its size in bytes)."""
+    head, size = mosaic_header(t_ns, frame_id, encoding, len(x0s), w, h)
+    buf = np.empty(size, np.uint8)  # every byte written by fill_mosaic: no zero-fill
+    fill_mosaic(buf, head, encoding, img, x0s, y0s, w, h)
     return buf
 
 

@@ -13,7 +13,11 @@ tests/unit/test_logbook_shims.py proves the chunks are byte-identical to zstanda
 
 2. A faster ChunkBuilder.add_message (and message index records): one struct.pack per record
 instead of a pack and a write per field plus a seek back for the length (mcap's RecordBuilder);
-byte-identical output (tested), about 3x less CPU per message.
+byte-identical output (tested), about 3x less CPU per message. Its records go into one reused
+buffer (_ChunkBuffer) instead of a BytesIO per chunk: a message header is packed in place, and an
+image is encoded straight into its place in the chunk (FastAdd.reserve), so its pixels are copied
+once, from the frame into the chunk that zstd then reads (no message buffer, no BytesIO copy, no
+growing and reallocating per chunk).
 
 3. The CRC-32 of every chunk (mcap.writer's module global `zlib`, used only for `crc32`): the same
 IEEE CRC-32 from ISA-L (carry-less multiply, >10x zlib's speed), when `isal` is importable. It was
@@ -27,6 +31,7 @@ import threading
 import zlib
 from importlib.metadata import PackageNotFoundError, version
 
+import numpy as np
 import zstandard
 
 try:
@@ -113,8 +118,61 @@ _MSG_HEADER = struct.Struct("<BQHIQQ")  # opcode, record length, channel id, seq
 _MSG_FIXED = 2 + 4 + 8 + 8
 
 
+class _ChunkBuffer:
+    """The part of BytesIO that mcap's RecordBuilder uses (write, tell, seek, getvalue), over one
+    preallocated array kept for the life of the file: a chunk's records are written in place and the
+    finished chunk is handed to zstd as a view (valid until the next chunk starts)."""
+
+    def __init__(self, capacity: int) -> None:
+        self.arr = np.empty(capacity, np.uint8)  # every byte handed on is written first: no zero-fill
+        self.mv = memoryview(self.arr)
+        self.pos = 0
+        self.hi = 0
+
+    def _grow(self, need: int) -> None:
+        arr = np.empty(max(need, 2 * len(self.arr)), np.uint8)  # rare: a message bigger than the chunk
+        arr[:self.hi] = self.arr[:self.hi]
+        self.arr, self.mv = arr, memoryview(arr)
+
+    def write(self, data) -> int:
+        p = self.pos
+        q = p + len(data)
+        if q > len(self.arr):
+            self._grow(q)
+        self.mv[p:q] = data
+        self.pos = q
+        if q > self.hi:
+            self.hi = q
+        return q - p
+
+    def reserve(self, n: int) -> np.ndarray:
+        """The next n bytes as a writable uint8 view, to be filled by the caller before anything else."""
+        p = self.pos
+        q = p + n
+        if q > len(self.arr):
+            self._grow(q)
+        self.pos = q
+        if q > self.hi:
+            self.hi = q
+        return self.arr[p:q]
+
+    def tell(self) -> int:
+        return self.pos
+
+    def seek(self, offset: int, whence: int = 0) -> int:
+        self.pos = offset if whence == 0 else (self.pos + offset if whence == 1 else self.hi + offset)
+        return self.pos
+
+    def getvalue(self) -> memoryview:
+        return self.mv[:self.hi]
+
+    def reset(self) -> None:
+        self.pos = self.hi = 0
+
+
 def _fast_chunk_builder():
     from mcap._chunk_builder import ChunkBuilder
+    from mcap.data_stream import RecordBuilder
     from mcap.records import MessageIndex
 
     class FastMessageIndex(MessageIndex):
@@ -125,11 +183,27 @@ def _fast_chunk_builder():
             flat = [x for rec in self.records for x in rec]
             stream._buffer.write(struct.pack(f"<BQHI{2 * n}Q", 0x07, 6 + 16 * n, self.channel_id, 16 * n, *flat))
 
+    class ChunkRecords(RecordBuilder):
+        """RecordBuilder over a _ChunkBuffer: end() returns the chunk as a view and starts the next one
+        in the same memory (mcap's finalize compresses and CRCs that view before anything is added)."""
+
+        def __init__(self, capacity: int) -> None:
+            self._buffer = _ChunkBuffer(capacity)
+
+        def end(self) -> memoryview:
+            view = self._buffer.getvalue()
+            self._buffer.reset()
+            return view
+
     class FastChunkBuilder(ChunkBuilder):
+        def __init__(self, capacity: int) -> None:
+            super().__init__()
+            self.record_writer = ChunkRecords(capacity)
+
         def add_message(self, message) -> None:
             self.add(message.channel_id, message.sequence, message.log_time, message.publish_time, message.data)
 
-        def add(self, cid: int, sequence: int, t: int, publish_time: int, data: bytes) -> None:
+        def _header(self, cid: int, sequence: int, t: int, publish_time: int, n: int) -> _ChunkBuffer:
             if self.num_messages == 0:
                 self.message_start_time = t
                 self.message_end_time = t
@@ -142,10 +216,25 @@ def _fast_chunk_builder():
             if idx is None:
                 idx = self.message_indices[cid] = FastMessageIndex(channel_id=cid, records=[])
             buf = self.record_writer._buffer
-            idx.records.append((t, buf.tell()))
+            idx.records.append((t, buf.pos))
+            self._last = (buf.pos, idx)
             self.num_messages += 1
-            buf.write(_MSG_HEADER.pack(5, _MSG_FIXED + len(data), cid, sequence, t, publish_time))
-            buf.write(data)
+            _MSG_HEADER.pack_into(buf.reserve(_MSG_HEADER.size), 0, 5, _MSG_FIXED + n, cid, sequence, t, publish_time)
+            return buf
+
+        def add(self, cid: int, sequence: int, t: int, publish_time: int, data) -> None:
+            self._header(cid, sequence, t, publish_time, len(data)).write(data)
+
+        def reserve(self, cid: int, sequence: int, t: int, publish_time: int, n: int) -> np.ndarray:
+            return self._header(cid, sequence, t, publish_time, n).reserve(n)
+
+        def cancel(self) -> None:
+            """Take back the message just reserved (its filling failed): the chunk ends where it began."""
+            pos, idx = self._last
+            buf = self.record_writer._buffer
+            buf.pos = buf.hi = pos
+            idx.records.pop()
+            self.num_messages -= 1
 
     return FastChunkBuilder
 
@@ -162,23 +251,30 @@ def speed_up(writer) -> bool:
         return False
     if _FAST_BUILDER is None:
         _FAST_BUILDER = _fast_chunk_builder()
-    writer._Writer__chunk_builder = _FAST_BUILDER()
+    chunk_size = writer._Writer__chunk_size
+    writer._Writer__chunk_builder = _FAST_BUILDER(chunk_size + chunk_size // 2)  # + the message that crosses it
     return True
 
 
 class FastAdd:
     """Writer.add_message without building a Message object per call: the same statistics and
-    chunk bookkeeping, done directly on the (pinned) writer's state. Only valid after speed_up()."""
+    chunk bookkeeping, done directly on the (pinned) writer's state. Only valid after speed_up().
+    A chunk is finished when the next message comes (or at flush/finish) rather than right after the
+    message that took it over chunk_size: the same chunks, and the caller of reserve() fills its
+    message before anything reads the chunk."""
 
     def __init__(self, writer) -> None:
         self._w = writer
         self._stats = writer._Writer__statistics
         self._counts = self._stats.channel_message_counts
         self._builder = writer._Writer__chunk_builder
+        self._buf = self._builder.record_writer._buffer
         self._chunk_size = writer._Writer__chunk_size
         self._finalize = writer._Writer__finalize_chunk
 
-    def __call__(self, cid: int, t: int, data: bytes, sequence: int) -> None:
+    def _count(self, cid: int, t: int) -> None:
+        if self._buf.pos > self._chunk_size:
+            self._finalize()
         st = self._stats
         if st.message_count == 0:
             st.message_start_time = t
@@ -188,7 +284,18 @@ class FastAdd:
             st.message_end_time = t
         self._counts[cid] += 1
         st.message_count += 1
-        b = self._builder
-        b.add(cid, sequence, t, t, data)
-        if b.record_writer._buffer.tell() > self._chunk_size:
-            self._finalize()
+
+    def __call__(self, cid: int, t: int, data, sequence: int) -> None:
+        self._count(cid, t)
+        self._builder.add(cid, sequence, t, t, data)
+
+    def reserve(self, cid: int, t: int, n: int, sequence: int) -> np.ndarray:
+        """Add a message of n bytes and return its payload as a uint8 view to fill, at once."""
+        self._count(cid, t)
+        return self._builder.reserve(cid, sequence, t, t, n)
+
+    def cancel(self, cid: int) -> None:
+        """Undo the last reserve() (message statistics' time range aside: it only ever widens)."""
+        self._builder.cancel()
+        self._counts[cid] -= 1
+        self._stats.message_count -= 1

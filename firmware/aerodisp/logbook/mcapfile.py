@@ -6,8 +6,11 @@ from __future__ import annotations
 
 import os
 import struct
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
+import numpy as np
 from mcap.writer import CompressionType, IndexType, Writer
 
 from aerodisp import __version__
@@ -47,7 +50,9 @@ class LogFile:
         self._out = _CheckedFile(path)
         self._w = Writer(self._out, chunk_size=chunk_size_bytes, compression=CompressionType.ZSTD,
                          index_types=IndexType.ALL)
-        self._add = mcap_shims.FastAdd(self._w) if mcap_shims.speed_up(self._w) else self._stock_add
+        fast = mcap_shims.FastAdd(self._w) if mcap_shims.speed_up(self._w) else None
+        self._add = fast or self._stock_add
+        self._fast = fast
         self._w.start(profile="", library=LIBRARY)
         self._schemas: dict[tuple[str, str], int] = {}
         self._channels: dict[str, int] = {}
@@ -77,7 +82,30 @@ class LogFile:
     def write(self, spec: ChannelSpec, log_time_ns: int, data: bytes, sequence: int = 0) -> None:
         cid = self._channels.get(spec.topic) or self.channel(spec)
         self._add(cid, log_time_ns, data, sequence & 0xFFFFFFFF)
-        self.counts[spec.topic] += 1
+        self._written(spec.topic, log_time_ns)
+
+    def write_into(self, spec: ChannelSpec, log_time_ns: int, sequence: int, size: int,
+                   fill: Callable[..., None], *args: Any) -> None:
+        """A message of `size` bytes that fill(view, *args) writes in place: straight into the chunk
+        (images: no buffer of their own, no copy into the chunk), or into a buffer of its own on the
+        stock writer. If fill raises, the message is taken back and nothing is written."""
+        cid = self._channels.get(spec.topic) or self.channel(spec)
+        fast = self._fast
+        if fast is None:
+            view = np.empty(size, np.uint8)
+            fill(view, *args)
+            self._stock_add(cid, log_time_ns, view, sequence & 0xFFFFFFFF)
+        else:
+            view = fast.reserve(cid, log_time_ns, size, sequence & 0xFFFFFFFF)
+            try:
+                fill(view, *args)
+            except BaseException:
+                fast.cancel(cid)
+                raise
+        self._written(spec.topic, log_time_ns)
+
+    def _written(self, topic: str, log_time_ns: int) -> None:
+        self.counts[topic] += 1
         if self.t_first_ns is None:
             self.t_first_ns = log_time_ns
         if self.t_last_ns is None or log_time_ns > self.t_last_ns:

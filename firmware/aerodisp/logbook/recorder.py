@@ -304,10 +304,19 @@ class Recorder:
             spec = self._img_specs[topic] = chs.image_channel(topic, depth)
         return spec
 
-    def _write_image(self, topic: str, depth: bool, t_ns: int, seq: int, frame_id: str, px: Any) -> None:
-        data = images.encode_image(t_ns, frame_id, "16UC1" if depth else "bgr8", px)
-        self._seg.file.write(self._img_spec(topic, depth), t_ns, data, seq)
+    def _write_tiles(self, topic: str, depth: bool, t_ns: int, seq: int, frame_id: str, img: np.ndarray,
+                     x0s: list[int], y0s: list[int], w: int, h: int) -> None:
+        """One RawImage message of the tiles (a mosaic, a crop or a whole frame), encoded in its place
+        in the chunk."""
+        enc = "16UC1" if depth else "bgr8"
+        head, size = images.mosaic_header(t_ns, frame_id, enc, len(x0s), w, h)
+        self._seg.file.write_into(self._img_spec(topic, depth), t_ns, seq, size, images.fill_mosaic, head, enc, img,
+                                  x0s, y0s, w, h)
         self._messages += 1
+
+    def _write_image(self, topic: str, depth: bool, t_ns: int, seq: int, frame_id: str, px: np.ndarray) -> None:
+        h, w = px.shape[:2]
+        self._write_tiles(topic, depth, t_ns, seq, frame_id, px, [0], [0], w, h)
 
     def _write_frame(self, frame: Frame, meas: messages.Measurement) -> None:
         t, seq, rgb, depth = frame.t_mono_ns, frame.seq, frame.rgb, frame.depth_mm
@@ -333,11 +342,8 @@ class Recorder:
         x0s, y0s, cw, ch = images.crop_windows(img.shape[1], img.shape[0], u, v, size_px)
         kind = "depth" if depth else "rgb"
         if self.cfg.crop_layout == "mosaic":
-            topic = chs.mosaic_topic(kind)
-            data = images.encode_mosaic(t, images.mosaic_frame_id(names, x0s, y0s), "16UC1" if depth else "bgr8",
-                                        img, x0s, y0s, cw, ch)
-            self._seg.file.write(self._img_spec(topic, depth), t, data, seq)
-            self._messages += 1
+            self._write_tiles(chs.mosaic_topic(kind), depth, t, seq, images.mosaic_frame_id(names, x0s, y0s), img,
+                              x0s, y0s, cw, ch)
             return
         for name, x0, y0 in zip(names, x0s, y0s, strict=True):
             self._write_image(chs.crop_topic(name, kind), depth, t, seq, images.origin_frame_id(name, x0, y0),
