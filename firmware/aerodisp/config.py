@@ -154,7 +154,7 @@ class RigConfig:
 @dataclass(frozen=True)
 class MeasureConfig:
     method: str = field(default="pose", metadata=choices("pose", "dlt"))
-    window_scale: float = field(default=2.0, metadata=rng(1.5, 10.0))
+    window_scale: float = field(default=1.3, metadata=rng(1.2, 10.0))  # tracking window side / disc diameter
     hue_red_max_deg: float = field(default=12.0, metadata=rng(1.0, 40.0))
     sat_min: int = field(default=90, metadata=rng(0, 255))
     val_min: int = field(default=50, metadata=rng(0, 255))

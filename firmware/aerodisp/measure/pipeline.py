@@ -13,12 +13,14 @@ Pure computation: no I/O, no clocks other than the cost measurement.
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 
 import numpy as np
 
 from aerodisp.config import ConfigError, MeasureConfig
+from aerodisp.measure import kernels
 from aerodisp.measure.baseline import DltBaseline
 from aerodisp.measure.camera import CameraModel
 from aerodisp.measure.depth import fit_plane_rays, patch_depth, patch_depths
@@ -42,6 +44,12 @@ ACQUIRE_GATE_DIAM = 3.0  # near_px: the nearest disc within this many diameters 
 EXCLUSIVE_FRAC = 0.6  # a fix this close (in diameters) to another target's fix belongs to that one
 GRID_REFRESH_FRAMES = 8  # the board's depth grid is re-projected this often (it moves with the dots between)
 GRID_MAX_SHIFT_PX = 12.0  # or sooner, once the dots have moved this far
+WIDEN = 1.6  # a disc cut by its tracking window is measured again in one this much wider
+
+
+@functools.cache
+def _warm_kernels() -> None:
+    kernels.warm()
 
 
 def _quad_order(board_xy: np.ndarray) -> np.ndarray:
@@ -63,6 +71,7 @@ def board_depth_grid(board_xy: np.ndarray, n_side: int, extent: float = 1.0) -> 
 
 class Pipeline:
     def __init__(self, camera: CameraModel, targets: TargetsSpec, cfg: MeasureConfig):
+        _warm_kernels()
         self.cam = camera
         self.spec = targets
         self.cfg = cfg
@@ -197,7 +206,14 @@ class Pipeline:
             halves.append(self._half(tr, 2 * tr.radius_px))
         if not tracks:
             return {}
-        fixes = measure_discs(img, preds, max(halves), self.cp)
+        fixes = measure_discs(img, preds, halves, self.cp)
+        # The windows are tight (their pixels are the cost); a disc one of them cut or missed, after an
+        # unexpected jolt, is looked for again in a wider one before it counts as missed.
+        redo = [k for k, f in enumerate(fixes) if f is None or f.touches_edge]
+        if redo:
+            again = measure_discs(img, [preds[k] for k in redo], [int(WIDEN * halves[k]) + 2 for k in redo], self.cp)
+            for k, f in zip(redo, again, strict=True):
+                fixes[k] = f if f is not None else fixes[k]
         return {id(tr): f for tr, f in zip(tracks, fixes, strict=True)}
 
     def _track_dots(self, pre: dict[int, DiscFix | None], t_ns: int) -> bool:
@@ -243,9 +259,7 @@ class Pipeline:
 
     def _board_plane(self, depth: np.ndarray, pose: Pose, dots_px: np.ndarray):
         flat, rays = self._grid_px(pose, dots_px, depth.shape)
-        z = depth.ravel().take(flat).astype(np.float64)
-        good = np.flatnonzero(z > 0)
-        return fit_plane_rays(rays.take(good, 0), z.take(good), min_count=max(12, self.grid.shape[0] // 5))
+        return fit_plane_rays(rays, depth.ravel().take(flat), min_count=max(12, self.grid.shape[0] // 5))
 
     def process(self, frame) -> Measurement:
         t0 = time.perf_counter_ns()
