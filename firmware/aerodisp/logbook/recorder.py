@@ -40,8 +40,10 @@ from aerodisp.timebase import NS_PER_S, now_ns
 MB = 1024 * 1024
 _CTL_TIMEOUT_S = 10.0
 _USED_REFRESH_S = 5.0
-_POLL_S = 0.2  # the writer drains the queue in batches, waking at most 5x/s: per-wake-up cache and
-# scheduler costs were half its CPU at 50 wake-ups/s. Timed flushes still happen on time (it wakes for them).
+_WAKE_FILL = 0.75  # the writer sleeps until the timed flush, or until a queue is this full: every wake-up
+# costs it 1-3 ms (cold caches, scheduler), measured: 89 / 84 / 78 ms/s at 10 / 5 / 3 wake-ups a second.
+# With 60 frames/s and queue_max_frames 32 it wakes 3x/s (24 frames, 24 frames, the flush). What a crash
+# loses is unchanged: the flush (drain, then fsync) is what puts data on the medium, as before.
 _STOP = object()
 _FULL_ID = images.origin_frame_id(chs.FULL_FRAME_ID, 0, 0)
 _MIN_FREE_AFTER_ERROR = 16 * MB  # after a write error, restart only on a medium that clearly has room again
@@ -96,6 +98,9 @@ class Recorder:
         self._session = session
         self._on_event = on_event
         self._q: deque[Any] = deque()  # append/popleft are atomic: producers never take a lock
+        self._wake = threading.Event()  # set by a producer that fills a queue to _WAKE_FILL, by control, by close
+        self._wake_records = max(1, int(cfg.queue_max_records * _WAKE_FILL))
+        self._wake_frames = max(1, int(cfg.queue_max_frames * _WAKE_FILL))
         self._frames_pending = 0
         self._frames_lock = threading.Lock()
         self._state = threading.Lock()  # guards what storage()/stats() read from other threads
@@ -138,10 +143,13 @@ class Recorder:
         if type(record) not in chs.RECORD_CHANNELS:
             self._rejected += 1
             return False
-        if len(self._q) >= self.cfg.queue_max_records:
+        n = len(self._q)
+        if n >= self.cfg.queue_max_records:
             self._dropped += 1
             return False
         self._q.append(record)
+        if n >= self._wake_records and not self._wake.is_set():
+            self._wake.set()
         return True
 
     def put_frame(self, frame: Frame, measurement: messages.Measurement) -> bool:
@@ -158,7 +166,10 @@ class Recorder:
                 self._dropped_frames += 1
                 return False
             self._frames_pending += 1
+            wake = self._frames_pending == self._wake_frames
         self._q.append(("frame", frame, measurement))
+        if wake:
+            self._wake.set()
         return True
 
     def start_segment(self, reason: str) -> tuple[bool, str]:
@@ -220,6 +231,7 @@ class Recorder:
         if self._recording:
             self.stop_segment("shutdown")
         self._q.append(_STOP)
+        self._wake.set()
         self._thread.join(timeout=_CTL_TIMEOUT_S)
 
     def __enter__(self) -> Recorder:
@@ -233,6 +245,7 @@ class Recorder:
             return False, "logbook writer is not running"
         ctl = _Ctl(op, reason, threading.Event())
         self._q.append(ctl)  # behind the records already queued; never refused for a full queue
+        self._wake.set()
         if not ctl.done.wait(_CTL_TIMEOUT_S):
             return False, "logbook writer not responding"
         return ctl.result
@@ -246,6 +259,7 @@ class Recorder:
         q = self._q
         stop = False
         while not stop:
+            self._wake.clear()  # before draining: a wake-up set from here on is never missed
             while q:
                 item = q.popleft()
                 if item is _STOP:
@@ -258,7 +272,7 @@ class Recorder:
                 next_flush = now + flush_s
                 self._cpu_s = time.thread_time()
             if not stop and not q:
-                time.sleep(max(0.0, min(_POLL_S, next_flush - time.monotonic())))
+                self._wake.wait(max(0.0, next_flush - time.monotonic()))
         self._cpu_s = time.thread_time()
 
     def _guarded(self, fn: Callable[..., None], arg: Any) -> None:
