@@ -7,6 +7,7 @@ camera's optical frame (x right, y down, z forward), in mm.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -56,13 +57,18 @@ class CameraModel:
     cy: float
     dist: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
 
-    @property
+    @functools.cached_property
     def K(self) -> np.ndarray:
-        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+        """Read-only (built once: it is asked for on every frame)."""
+        k = np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+        k.setflags(write=False)
+        return k
 
-    @property
+    @functools.cached_property
     def D(self) -> np.ndarray:
-        return np.asarray(self.dist, dtype=np.float64)
+        d = np.asarray(self.dist, dtype=np.float64)
+        d.setflags(write=False)
+        return d
 
     def project(self, pts_cam_mm: np.ndarray) -> np.ndarray:
         """(N,3) camera-frame points -> (N,2) distorted pixel coordinates."""

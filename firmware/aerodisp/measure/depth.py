@@ -14,7 +14,7 @@ import numpy as np
 from aerodisp.measure import kernels
 
 MAD_K = 3.0  # inlier band in robust sigmas (1.4826 * MAD)
-SAMPLES_PER_SIDE = 15  # a patch is sampled on a grid of 15-29 points a side (all its pixels when smaller)
+SAMPLES_PER_SIDE = 12  # a patch is sampled on a grid of 12-23 points a side (all its pixels when smaller)
 
 
 @dataclass(slots=True)
