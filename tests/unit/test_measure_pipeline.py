@@ -4,6 +4,8 @@ depth map from the same geometry. Known truth, so the numbers are exact expectat
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -144,3 +146,24 @@ def test_mirrored_targets_file_is_one_config_error_naming_the_file():
         p.process(Frame(img, depth, 0, 0, CAM))
     msg = str(e.value)
     assert msg.startswith("site/targets.toml: ") and "mirrored" in msg and "\n" not in msg
+
+
+def test_a_jolt_wider_than_the_tracking_window_keeps_every_target(monkeypatch):
+    """The camera jumps 14 mm sideways between two frames (the image by ~11 px, twice what the tight
+    tracking windows leave around a disc): the windows that cut their disc look again in a wider
+    window, so no target and no frame of the board is lost, and the jump is removed as drift."""
+    smooth = pose
+
+    def jolted(t: float, wobble_deg: float = 0.5):
+        r, c = smooth(t, wobble_deg)
+        return r, c + (np.array([14.0, 0.0, 0.0]) if t >= 20 / 30 else 0.0)
+
+    monkeypatch.setattr(sys.modules[__name__], "pose", jolted)
+    p, out = run("pose", n=30)
+    assert p.cfg.window_scale < 1.6  # the windows really are tight
+    for _, m in out[1:]:
+        assert m.board_ok
+        assert all(s.lock == "locked" and s.x_mm is not None for s in m.targets)
+    for name in ROIS:
+        e = errors(out, name)
+        assert len(e) == 30 and np.abs(e - e[:5].mean(0))[:, :2].max() < 0.6
