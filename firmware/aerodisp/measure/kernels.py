@@ -52,6 +52,17 @@ def _touch(flat, start, count):
     return t
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _add_row(mom, k, m0, m1, m2, y):
+    """Add one row's sums of w, w x, w x^2 at height y to the moments mom[k]."""
+    mom[k, 0] += m0
+    mom[k, 1] += m1
+    mom[k, 2] += m0 * y
+    mom[k, 3] += m2
+    mom[k, 4] += m1 * y
+    mom[k, 5] += m0 * y * y
+
+
 @njit(cache=True, nogil=True)
 def _find(parent: np.ndarray, k: int) -> int:
     while parent[k] != k:
@@ -106,6 +117,7 @@ def window_discs(img, cu, cv, halves, val_min, sat_min, hue_max_deg, min_area_px
     in_comp = np.zeros(max_runs, np.bool_)
     iv_a = np.empty(max_runs * (2 * g + 1), np.int32)
     iv_b = np.empty(max_runs * (2 * g + 1), np.int32)
+    mom = np.empty((2, 6))  # sums of w x^q y^p (00, 10, 01, 20, 11, 02) of the pixel count, the redness
     touched = 0
     for i in range(n):
         half = halves[i]
@@ -209,8 +221,7 @@ def window_discs(img, cu, cv, halves, val_min, sat_min, hue_max_deg, min_area_px
                     m_rc += red[ry[k], x]
         # moments over the grown support, row by row: the union of the runs within g rows, each
         # widened by the kernel's half-width at that row offset
-        g00 = g10 = g01 = g20 = g11 = g02 = 0.0
-        r00 = r10 = r01 = r20 = r11 = r02 = 0.0
+        mom[:, :] = 0.0
         for y in range(max(by0[best] - g, g), min(by1[best] + g, s - 1 - g) + 1):
             m = 0
             for dy in range(-g, g + 1):
@@ -243,19 +254,10 @@ def window_discs(img, cu, cv, halves, val_min, sat_min, hue_max_deg, min_area_px
                     s0 += rv
                     s1 += rv * x
                     s2 += rv * x * x
-                fy = float(y)
-                g00 += c0
-                g10 += c1
-                g01 += c0 * fy
-                g20 += c2
-                g11 += c1 * fy
-                g02 += c0 * fy * fy
-                r00 += s0
-                r10 += s1
-                r01 += s0 * fy
-                r20 += s2
-                r11 += s1 * fy
-                r02 += s0 * fy * fy
+                _add_row(mom, 0, c0, c1, c2, float(y))  # the support's pixel count
+                _add_row(mom, 1, s0, s1, s2, float(y))  # its redness
+        g00, g10, g01, g20, g11, g02 = mom[0]
+        r00, r10, r01, r20, r11, r02 = mom[1]
         n_out = s * s - g00
         # background redness: the mean outside the grown disc (a mean, not a median: the hot path)
         bg = (red_sum - r00) / max(n_out, 1.0) if n_out >= 8 else 0.0
