@@ -172,6 +172,11 @@ class Recorder:
             self._wake.set()
         return True
 
+    def wake(self) -> None:
+        """Have the writer drain the queue now instead of at the next flush or high-water mark (for a
+        caller that waits for the queue to empty, e.g. synth.feed_fast)."""
+        self._wake.set()
+
     def start_segment(self, reason: str) -> tuple[bool, str]:
         return self._control("start", reason)
 
@@ -260,12 +265,9 @@ class Recorder:
         stop = False
         while not stop:
             self._wake.clear()  # before draining: a wake-up set from here on is never missed
-            while q:
-                item = q.popleft()
-                if item is _STOP:
-                    stop = True
-                    break
-                self._guarded(self._handle, item)
+            while q and not stop:
+                stop = self._guarded(self._drain, q)
+            self._guarded(self._maybe_rotate, False)
             now = time.monotonic()
             if now >= next_flush:
                 self._guarded(self._periodic, now)
@@ -275,37 +277,45 @@ class Recorder:
                 self._wake.wait(max(0.0, next_flush - time.monotonic()))
         self._cpu_s = time.thread_time()
 
-    def _guarded(self, fn: Callable[..., None], arg: Any) -> None:
+    def _guarded(self, fn: Callable[..., Any], arg: Any) -> Any:
         try:
-            fn(arg)
+            return fn(arg)
         except OSError as e:
             self._write_failed(e)
         except Exception as e:  # a bug must not kill the writer: report it and carry on
             self._errors += 1
             self._emit(messages.SEV_ERROR, f"logbook: {type(e).__name__}: {e}", write=False)
+        return False
 
-    def _handle(self, item: Any) -> None:
-        if isinstance(item, _Ctl):
-            try:
-                item.result = self._start(item.reason) if item.op == "start" else self._stop(item.reason)
-            finally:
-                item.done.set()
-            return
-        if isinstance(item, tuple):
-            with self._frames_lock:
-                self._frames_pending -= 1
-            if self._seg is None:
+    def _drain(self, q: deque[Any]) -> bool:
+        """Handle what is queued, in one loop (an error ends it: _guarded reports it, the caller goes on
+        with the rest); True at the stop mark. The file's size is checked after each frame and at the
+        end of the batch: the records between frames are far smaller than the rotation margin."""
+        while q:
+            item = q.popleft()
+            t = type(item)
+            if t is tuple:
+                with self._frames_lock:
+                    self._frames_pending -= 1
+                if self._seg is None:
+                    self._dropped_idle += 1
+                    continue
+                self._write_frame(item[1], item[2])
+                self._maybe_rotate(False)
+            elif t is _Ctl:
+                try:
+                    item.result = self._start(item.reason) if item.op == "start" else self._stop(item.reason)
+                finally:
+                    item.done.set()
+            elif item is _STOP:
+                return True
+            elif self._seg is None:
                 self._dropped_idle += 1
-                return
-            self._write_frame(item[1], item[2])
-        else:
-            if self._seg is None:
-                self._dropped_idle += 1
-                return
-            if isinstance(item, messages.SessionInfo):
-                self._session = item
-            self._write_record(item)
-        self._maybe_rotate(False)
+            else:
+                if t is messages.SessionInfo:
+                    self._session = item
+                self._write_record(item)
+        return False
 
     def _write_record(self, rec: Any) -> None:
         f = self._seg.file

@@ -165,6 +165,7 @@ def feed_fast(rec, wl: Workload, n_frames: int, fps: float = 60.0, mavlink_per_f
     for seq in range(n_frames):
         t_ns = t0 + int(seq * NS_PER_S / fps)
         while rec.stats()["queue_depth"] > 100:  # about 20 frames: below queue_max_frames
+            rec.wake()  # the writer would sleep until its flush or high-water mark
             time.sleep(0.002)
         frame, meas = wl.frame(seq, t_ns)
         rec.put(meas)
@@ -173,6 +174,7 @@ def feed_fast(rec, wl: Workload, n_frames: int, fps: float = 60.0, mavlink_per_f
             rec.put(wl.mavlink(seq * mavlink_per_frame + k, t_ns))
     deadline = time.monotonic() + 30
     while rec.stats()["queue_depth"] and time.monotonic() < deadline:
+        rec.wake()
         time.sleep(0.01)
     return t_ns
 
