@@ -11,10 +11,12 @@ import importlib.metadata
 import os
 import shutil
 import sys
+import time
 from pathlib import Path
 
 PINNED = ("numpy", "opencv-python-headless", "scipy", "pymavlink", "mavsdk", "pyserial", "zstandard", "mcap",
-          "depthai", "PyWavelets", "matplotlib")
+          "depthai", "PyWavelets", "matplotlib", "isal", "numba")
+KERNELS_CACHED_S = 3.0  # loading the compiled kernels from numba's cache takes well under this
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -34,6 +36,7 @@ def _checks(args: argparse.Namespace):
             yield "ok", name, importlib.metadata.version(name)
         except importlib.metadata.PackageNotFoundError:
             yield "FAIL", name, "not installed (run `make venv`)"
+    yield _kernels_check()
     cfg_path = args.config or str(DEFAULT_CONFIG)
     try:
         cfg = load_payload_config(cfg_path)
@@ -65,6 +68,24 @@ def _checks(args: argparse.Namespace):
         yield "ok", "OAK camera", ", ".join(d.getDeviceId() for d in devices)
     else:
         yield ("warn" if cfg.rig.kind != "oak" else "FAIL"), "OAK camera", "none found on USB"
+
+
+def _kernels_check() -> tuple[str, str, str]:
+    """The measurement's compiled kernels: loaded from the cache, or compiled now (and cached, if the
+    cache directory is writable: a second `doctor` then says so)."""
+    t0 = time.monotonic()
+    try:
+        from aerodisp.measure import kernels
+
+        kernels.warm()
+    except Exception as e:  # any failure to build them is what this check reports
+        return "FAIL", "measurement kernels", f"{type(e).__name__}: {e}"
+    dt = time.monotonic() - t0
+    where = os.environ.get("NUMBA_CACHE_DIR") or "next to the package (__pycache__)"
+    if dt < KERNELS_CACHED_S:
+        return "ok", "measurement kernels", f"loaded from the cache in {dt:.1f} s ({where})"
+    return "warn", "measurement kernels", (f"compiled now in {dt:.0f} s; if the next run says so again the cache "
+                                           f"({where}) is not writable: set NUMBA_CACHE_DIR")
 
 
 def _doctor(args: argparse.Namespace) -> int:
