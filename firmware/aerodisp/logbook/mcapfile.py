@@ -4,6 +4,7 @@ sha256 for the ground copy is computed at offload: digests)."""
 
 from __future__ import annotations
 
+import errno
 import os
 import struct
 from collections.abc import Callable
@@ -24,18 +25,30 @@ LIBRARY = f"aerodisp/{__version__}"
 
 class _CheckedFile:
     """What mcap's Writer writes to: counts every byte and runs the CRC-32 over it on its way to the
-    file, so tell() needs no syscall and the file's check value is ready when it closes."""
+    file, so tell() needs no syscall and the file's check value is ready when it closes.
+
+    Unbuffered: mcap hands over whole records (a finished chunk, its message indexes), so each goes
+    to the kernel at once, in one write: no copy into a user-space buffer, and what a SIGKILL loses
+    is only what the process still holds (queue, open chunk), never a buffer of finished chunks."""
 
     def __init__(self, path: Path) -> None:
-        self.raw = open(path, "xb", buffering=1024 * 1024)  # x: never clobber an existing log
+        self.raw = open(path, "xb", buffering=0)  # x: never clobber an existing log
         self.crc = 0
         self.pos = 0
 
-    def write(self, data: bytes) -> int:
-        self.raw.write(data)  # first: a failed write must not be counted as written
+    def write(self, data) -> int:
+        n = len(data)
+        if not n:
+            return 0
+        done = self.raw.write(data)  # first: a failed write must not be counted as written
+        while done < n:  # a short write (a signal, a medium filling up): the rest, or the error
+            more = self.raw.write(memoryview(data)[done:])
+            if not more:
+                raise OSError(errno.ENOSPC, "short write")
+            done += more
         self.crc = mcap_shims.crc32(data, self.crc)
-        self.pos += len(data)
-        return len(data)
+        self.pos += n
+        return n
 
     def tell(self) -> int:
         return self.pos

@@ -40,10 +40,11 @@ from aerodisp.timebase import NS_PER_S, now_ns
 MB = 1024 * 1024
 _CTL_TIMEOUT_S = 10.0
 _USED_REFRESH_S = 5.0
-_POLL_S = 0.2  # the writer drains the queue in batches, waking 5x/s: per-wake-up cache and scheduler costs
-# were half its CPU at 50 wake-ups/s (and 89 / 84 / 78 ms/s at 10 / 5 / 3 a second). Fewer would save a
-# little more, but what a SIGKILL loses grows with the batch: 3 a second took the worst loss of 20 kills
-# from 0.31 to 0.55 s (synthetic) and 0.76 to 0.99 s (aerodisp run), so 5 it stays.
+_WAKE_FILL = 0.75  # the writer sleeps until the timed flush, or until a queue is this full: every wake-up
+# costs it 1-3 ms (cold caches, scheduler), measured: 89 / 84 / 78 ms/s at 10 / 5 / 3 wake-ups a second.
+# With 60 frames/s and queue_max_frames 32 it wakes 3x/s (24 frames, 24 frames, the flush). A power cut
+# loses what it did (the flush drains, then fsyncs); the longer wait in the queue is made up for a SIGKILL
+# by the unbuffered file (mcapfile: finished chunks reach the kernel at once, not per MiB).
 _STOP = object()
 _FULL_ID = images.origin_frame_id(chs.FULL_FRAME_ID, 0, 0)
 _MIN_FREE_AFTER_ERROR = 16 * MB  # after a write error, restart only on a medium that clearly has room again
@@ -98,7 +99,9 @@ class Recorder:
         self._session = session
         self._on_event = on_event
         self._q: deque[Any] = deque()  # append/popleft are atomic: producers never take a lock
-        self._wake = threading.Event()  # control, close and wake() get the writer going at once
+        self._wake = threading.Event()  # set by a producer that fills a queue to _WAKE_FILL, by control, by close
+        self._wake_records = max(1, int(cfg.queue_max_records * _WAKE_FILL))
+        self._wake_frames = max(1, int(cfg.queue_max_frames * _WAKE_FILL))
         self._frames_pending = 0
         self._frames_lock = threading.Lock()
         self._state = threading.Lock()  # guards what storage()/stats() read from other threads
@@ -141,10 +144,13 @@ class Recorder:
         if type(record) not in chs.RECORD_CHANNELS:
             self._rejected += 1
             return False
-        if len(self._q) >= self.cfg.queue_max_records:
+        n = len(self._q)
+        if n >= self.cfg.queue_max_records:
             self._dropped += 1
             return False
         self._q.append(record)
+        if n >= self._wake_records and not self._wake.is_set():
+            self._wake.set()
         return True
 
     def put_frame(self, frame: Frame, measurement: messages.Measurement) -> bool:
@@ -161,12 +167,15 @@ class Recorder:
                 self._dropped_frames += 1
                 return False
             self._frames_pending += 1
+            wake = self._frames_pending == self._wake_frames
         self._q.append(("frame", frame, measurement))
+        if wake:
+            self._wake.set()
         return True
 
     def wake(self) -> None:
-        """Have the writer drain the queue now instead of at its next poll (for a caller that waits
-        for the queue to empty, e.g. synth.feed_fast)."""
+        """Have the writer drain the queue now instead of at the next flush or high-water mark (for a
+        caller that waits for the queue to empty, e.g. synth.feed_fast)."""
         self._wake.set()
 
     def start_segment(self, reason: str) -> tuple[bool, str]:
@@ -266,7 +275,7 @@ class Recorder:
                 next_flush = now + flush_s
                 self._cpu_s = time.thread_time()
             if not stop and not q:
-                self._wake.wait(max(0.0, min(_POLL_S, next_flush - time.monotonic())))
+                self._wake.wait(max(0.0, next_flush - time.monotonic()))
         self._cpu_s = time.thread_time()
 
     def _guarded(self, fn: Callable[..., Any], arg: Any) -> Any:

@@ -165,7 +165,7 @@ def feed_fast(rec, wl: Workload, n_frames: int, fps: float = 60.0, mavlink_per_f
     for seq in range(n_frames):
         t_ns = t0 + int(seq * NS_PER_S / fps)
         while rec.stats()["queue_depth"] > 100:  # about 20 frames: below queue_max_frames
-            rec.wake()  # rather than waiting for the writer's next poll
+            rec.wake()  # the writer would sleep until its flush or high-water mark
             time.sleep(0.002)
         frame, meas = wl.frame(seq, t_ns)
         rec.put(meas)
