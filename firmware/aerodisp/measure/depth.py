@@ -77,10 +77,8 @@ def patch_depths(depth_mm: np.ndarray, centres: list[tuple[float, float]], half_
     Samples off the image or with no depth (0) are invalid; the valid fraction is over the patch's
     whole sample grid."""
     n = len(centres)
-    c = np.asarray(centres, np.float64).reshape(n, 2)
-    halves = np.full(n, half_px, np.int64) if isinstance(half_px, int) else np.asarray(half_px, np.int64)
     z, frac, count = np.empty(n), np.empty(n), np.empty(n, np.int64)
-    kernels.patch_depths(depth_mm, c[:, 0].copy(), c[:, 1].copy(), halves, int(max_side), MAD_K, z, frac, count)
+    kernels.patch_depths(depth_mm, *kernels.windows(centres, half_px), int(max_side), MAD_K, z, frac, count)
     out = []
     for f, n_v, zi in zip(frac.tolist(), count.tolist(), z.tolist(), strict=True):
         ok = f >= min_valid_frac and n_v >= 3 and math.isfinite(zi)

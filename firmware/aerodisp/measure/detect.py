@@ -107,10 +107,8 @@ def measure_discs(bgr: np.ndarray, centres: list[tuple[float, float]], half_px: 
     n = len(centres)
     if n == 0:
         return []
-    c = np.asarray(centres, np.float64).reshape(n, 2)
     out = np.empty((n, kernels.FIX_COLS))
-    halves = np.full(n, half_px, np.int64) if isinstance(half_px, int) else np.asarray(half_px, np.int64)
-    kernels.window_discs(np.ascontiguousarray(bgr), c[:, 0].copy(), c[:, 1].copy(), halves, *cp.params,
+    kernels.window_discs(np.ascontiguousarray(bgr), *kernels.windows(centres, half_px), *cp.params,
                          float(min_area_px), _grow_half_widths(grow_px), out)
     fixes: list[DiscFix | None] = []
     for ok, u, v, area, shape, contrast, touches in out.tolist():

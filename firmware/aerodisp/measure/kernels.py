@@ -12,6 +12,8 @@ The algorithms are the ones documented in detect.py and depth.py; these function
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from numba import njit
 
@@ -61,6 +63,20 @@ def _add_row(mom, k, m0, m1, m2, y):
     mom[k, 3] += m2
     mom[k, 4] += m1 * y
     mom[k, 5] += m0 * y * y
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _window(u, v, half, h, w):
+    """Side and corner of the window of half size `half` at (u, v), shifted (not shrunk) into the image."""
+    s = min(2 * half + 1, h, w)
+    return s, min(max(int(u) - half, 0), w - s), min(max(int(v) - half, 0), h - s)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _patch_grid(u, v, half, stride):
+    """Corner and samples a side of a patch's sampling grid (anchored at its corner even where the
+    image edge cuts it)."""
+    return int(np.rint(u)) - half, int(np.rint(v)) - half, (2 * half) // stride + 1
 
 
 @njit(cache=True, nogil=True)
@@ -120,19 +136,13 @@ def window_discs(img, cu, cv, halves, val_min, sat_min, hue_max_deg, min_area_px
     mom = np.empty((2, 6))  # sums of w x^q y^p (00, 10, 01, 20, 11, 02) of the pixel count, the redness
     touched = 0
     for i in range(n):
-        half = halves[i]
-        s = min(2 * half + 1, h, w)
-        x0 = min(max(int(cu[i]) - half, 0), w - s)
-        y0 = min(max(int(cv[i]) - half, 0), h - s)
+        s, x0, y0 = _window(cu[i], cv[i], halves[i], h, w)
         for y in range(s):
             touched += _touch(flat, ((y0 + y) * w + x0) * 3, 3 * s)
     for i in range(n):
-        half = halves[i]
-        s = min(2 * half + 1, h, w)
+        s, x0, y0 = _window(cu[i], cv[i], halves[i], h, w)
         if s < 5:
             continue
-        x0 = min(max(int(cu[i]) - half, 0), w - s)
-        y0 = min(max(int(cv[i]) - half, 0), h - s)
         # colour pass, redness and runs, one read of each pixel
         nr = 0
         red_sum = 0
@@ -212,7 +222,7 @@ def window_discs(img, cu, cv, halves, val_min, sat_min, hue_max_deg, min_area_px
         n_c = 0
         m_rc = 0
         for k in range(nr):
-            root = parent[k] if parent[k] == k else _find(parent, k)
+            root = _find(parent, k)
             in_comp[k] = root == best or (bx0[best] < bx0[root] and bx1[root] < bx1[best]
                                           and by0[best] < by0[root] and by1[root] < by1[best])
             if in_comp[k]:
@@ -314,18 +324,15 @@ def patch_depths(depth, cu, cv, halves, max_side, mad_k, out_z, out_frac, out_co
     touched = 0.0
     for i in range(n):  # see _touch
         stride = strides[i]
-        side = (2 * halves[i]) // stride + 1
-        u0 = min(max(int(np.rint(cu[i])) - halves[i], 0), w - 1)
-        u1 = min(max(int(np.rint(cu[i])) - halves[i] + stride * (side - 1), 0), w - 1)
+        u0, v0, side = _patch_grid(cu[i], cv[i], halves[i], stride)
+        a0, a1 = min(max(u0, 0), w - 1), min(max(u0 + stride * (side - 1), 0), w - 1)
         for a in range(side):
-            row = int(np.rint(cv[i])) - halves[i] + a * stride
+            row = v0 + a * stride
             if 0 <= row < h:
-                touched += _touch(flat, row * w + u0, u1 - u0 + 1)
+                touched += _touch(flat, row * w + a0, a1 - a0 + 1)
     for i in range(n):
         stride = strides[i]
-        side = (2 * halves[i]) // stride + 1
-        u0 = int(np.rint(cu[i])) - halves[i]
-        v0 = int(np.rint(cv[i])) - halves[i]
+        u0, v0, side = _patch_grid(cu[i], cv[i], halves[i], stride)
         c = 0
         for a in range(side):
             row = v0 + a * stride
@@ -439,6 +446,16 @@ def fit_plane(a, z_mm, min_count, mad_k):
     return True, p, np.sqrt(sq / m), m
 
 
+def windows(centres, half_px) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(cu, cv, halves) as the kernels take them, from (u, v) centres and one half size for all or
+    one each."""
+    n = len(centres)
+    c = np.asarray(centres, np.float64).reshape(n, 2)
+    halves = np.full(n, half_px, np.int64) if isinstance(half_px, int) else np.asarray(half_px, np.int64)
+    return c[:, 0].copy(), c[:, 1].copy(), halves
+
+
+@functools.cache
 def warm() -> None:
     """Compile (first run after an install: about 10 s) or load from numba's cache every kernel, for
     the argument types the measurement passes, so that the first frame does not pay for it."""

@@ -13,7 +13,6 @@ Pure computation: no I/O, no clocks other than the cost measurement.
 
 from __future__ import annotations
 
-import functools
 import math
 import time
 
@@ -47,11 +46,6 @@ GRID_MAX_SHIFT_PX = 12.0  # or sooner, once the dots have moved this far
 WIDEN = 1.6  # a disc cut by its tracking window is measured again in one this much wider
 
 
-@functools.cache
-def _warm_kernels() -> None:
-    kernels.warm()
-
-
 def _quad_order(board_xy: np.ndarray) -> np.ndarray:
     c = board_xy.mean(0)
     return np.argsort(np.arctan2(board_xy[:, 1] - c[1], board_xy[:, 0] - c[0]))
@@ -71,7 +65,7 @@ def board_depth_grid(board_xy: np.ndarray, n_side: int, extent: float = 1.0) -> 
 
 class Pipeline:
     def __init__(self, camera: CameraModel, targets: TargetsSpec, cfg: MeasureConfig):
-        _warm_kernels()
+        kernels.warm()  # once per process (cached): the first frame must not wait for a compile
         self.cam = camera
         self.spec = targets
         self.cfg = cfg
@@ -338,7 +332,7 @@ class Pipeline:
             pred = tr.predict()
             if pred is not None and id(tr) in pre:
                 # A locked target moves far less than a diameter per frame: its small window, batched.
-                plan.append((pred, self._half(tr, diam_px), diam_px, True))
+                plan.append((pred, 0, diam_px, True))  # its fix is in `pre`: no window of its own
                 continue
             if tr.board_pt_mm is not None and pose is not None:
                 p = self._project(pose, tr.board_pt_mm)[0]
