@@ -6,7 +6,6 @@ mcap_shims zstd level, a faster message path and in-place chunk buffer for mcap 
 digests    CRC-32 / sha256 of whole files (sha256 only on the ground side of offload)
 channels   the channel table: catalogue records as JSON, images as foxglove_msgs/msg/RawImage
 images     RawImage CDR, crop windows and mosaics, 16UC1 depth
-fastjson   the catalogue's JSON encoding, byte-identical and faster
 manifest   segment folders and manifest.json
 scan       tolerant record-level reader: CRC per chunk, skips damage, stops cleanly at a torn end
 repair     rebuild unfinished or damaged files, keep originals as .partial

@@ -28,7 +28,7 @@ from aerodisp import __version__, messages
 from aerodisp.capture.base import Frame
 from aerodisp.config import LogbookConfig
 from aerodisp.logbook import channels as chs
-from aerodisp.logbook import fastjson, images, mcap_shims
+from aerodisp.logbook import images, mcap_shims
 from aerodisp.logbook import manifest as mf
 from aerodisp.logbook import storage as st
 from aerodisp.logbook.control import StorageStatus
@@ -320,7 +320,7 @@ class Recorder:
 
     def _write_record(self, rec: Any) -> None:
         f = self._seg.file
-        f.write(chs.RECORD_CHANNELS[type(rec)], rec.t_mono_ns, fastjson.encode_json(rec), getattr(rec, "seq", 0))
+        f.write(chs.RECORD_CHANNELS[type(rec)], rec.t_mono_ns, messages.encode_json(rec), getattr(rec, "seq", 0))
         self._messages += 1
 
     def _img_spec(self, topic: str, depth: bool) -> chs.ChannelSpec:
