@@ -12,7 +12,7 @@ logger_zstd_floor_ms_per_s: CPU of zstd-1 + the two CRC-32s the writer runs (ISA
     in one continuous loop right after each trial: the part no Python change can remove, and a gauge of
     how loaded the machine was. (Until the sha256 left the writer it was included here: ~3.5 ms/s more.)
 
-Three trials of 5 s; the CPU figures are the minimum over the trials (on a shared 2-core machine
+Five trials of 4 s; the CPU figures are the minimum over the trials (on a shared 2-core machine
 other processes only ever add to a thread's CPU time, through cache and core contention), the
 median is reported beside it (logger_cpu_ms_per_s_median).
 """
@@ -34,8 +34,9 @@ from aerodisp.logbook import mcap_shims
 from aerodisp.logbook.recorder import Recorder
 from aerodisp.logbook.synth import Workload, feed, session
 
-DURATION_S = 5.0
-TRIALS = 3
+DURATION_S = 4.0
+TRIALS = 5  # the host's speed drifts by up to 1.7x over minutes (the zstd floor: 29-57 ms/s): more
+# trials find a quiet stretch more often; each trial's figure is in logger_cpu_ms_per_s_trials
 
 
 def _floor_ms(d: Path, data_s: float) -> float:
@@ -79,6 +80,8 @@ def run() -> dict:
     return {
         "logger_cpu_ms_per_s": round(cpu[0], 1),
         "logger_cpu_ms_per_s_median": round(cpu[len(cpu) // 2], 1),
+        "logger_cpu_ms_per_s_trials": [round(t["cpu"], 1) for t in trials],
+        "logger_zstd_floor_ms_per_s_trials": [round(t["floor"], 1) for t in trials],
         "logger_process_cpu_ms_per_s": round(min(t["proc"] for t in trials), 1),
         "logger_mb_per_s": round(sum(t["mb"] for t in trials) / len(trials), 2),
         "logger_zstd_floor_ms_per_s": round(min(t["floor"] for t in trials), 1),
