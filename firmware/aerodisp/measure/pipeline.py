@@ -87,7 +87,6 @@ class Pipeline:
         self.origin: list[list[float | None]] = [[None, None, None] for _ in self.rois]
         self.origin_dlt: list[float | None] = [None, None, None]  # reference's apparent x, y and board depth
         self.height_mm: list[float | None] = [None] * len(self.rois)  # last absolute board z per ROI
-        self._norm_map: np.ndarray | None = None
         self._grid_cache: tuple[np.ndarray, int, tuple[np.ndarray, ...]] | None = None
         self._events: list[Event] = []
         self.frames = 0
@@ -97,14 +96,6 @@ class Pipeline:
 
     def _normalize(self, px: np.ndarray) -> np.ndarray:
         return self.cam.normalize(px)
-
-    def _norm_at(self, iu: np.ndarray, iv: np.ndarray) -> np.ndarray:
-        """Undistorted normalized coordinates of integer pixels, from a table built once."""
-        if self._norm_map is None:
-            vv, uu = np.mgrid[0:self.cam.height, 0:self.cam.width]
-            pts = np.column_stack([uu.ravel(), vv.ravel()]).astype(np.float64)
-            self._norm_map = self._normalize(pts).astype(np.float32).reshape(self.cam.height, self.cam.width, 2)
-        return self._norm_map[iv, iu]
 
     def _px_per_mm(self, z_mm: float) -> float:
         return self.cam.fx / max(z_mm, 1.0)
@@ -246,7 +237,8 @@ class Pipeline:
         inside = (iu >= 0) & (iu < shape[1]) & (iv >= 0) & (iv < shape[0])
         iu, iv = iu[inside], iv[inside]
         rays = np.ones((iu.size, 3))
-        rays[:, :2] = self._norm_at(iu, iv)
+        if iu.size:  # ~0.1 ms per refresh; a whole-image table cost 0.1-0.3 s on the first board frame
+            rays[:, :2] = self._normalize(np.column_stack([iu, iv]))
         grid = (iv * shape[1] + iu, rays)
         self._grid_cache = (c, self.frames, grid)
         return grid
