@@ -4,7 +4,9 @@ against the report's full-frame chain on the same frames in the same run.
 Frames come from the simulated rig (hw/scenarios/bench_8roi_1280x800.toml: OV9782 1280x800 global
 shutter, 8 ROI targets around the reference board). Keys: measure_ms_per_frame, baseline_ms_per_frame, measure_speedup.
 Each is the median over the clip's frames (the first, the full-frame acquisition, left out), in the best of
-three interleaved trials; every trial's median is reported beside it (`*_trials`)."""
+five interleaved trials (the host's speed drifts by up to 2x over minutes: this figure read 0.48 ms
+in a fast stretch and 0.83-0.98 ms in a slow one, the same code); every trial's median is reported
+beside it (`*_trials`)."""
 
 from __future__ import annotations
 
@@ -16,7 +18,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[2]
 N_FRAMES = 60
-TRIALS = 3
+TRIALS = 5
 
 
 def _frames():
