@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 
 PINNED = ("numpy", "opencv-python-headless", "scipy", "pymavlink", "mavsdk", "pyserial", "zstandard", "mcap",
-          "depthai", "PyWavelets", "matplotlib", "isal", "numba")
+          "depthai", "PyWavelets", "matplotlib", "isal", "numba", "orjson")
 KERNELS_CACHED_S = 3.0  # loading the compiled kernels from numba's cache takes well under this
 
 

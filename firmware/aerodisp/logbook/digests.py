@@ -34,8 +34,4 @@ def crc32_file(path: Path) -> str:
 
 
 def sha256_file(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        while block := f.read(_BLOCK):
-            h.update(block)
-    return h.hexdigest()
+    return file_digests(path)[1]  # the CRC-32 beside it costs a tenth of the sha256

@@ -80,14 +80,6 @@ class Blob:
     area_px: float
 
 
-def redness(bgr: np.ndarray) -> np.ndarray:
-    """R - max(G, B) as float32 (negative on white and grey)."""
-    b = bgr[..., 0]
-    g = bgr[..., 1]
-    r = bgr[..., 2]
-    return r.astype(np.float32) - np.maximum(g, b)
-
-
 def measure_disc(bgr: np.ndarray, u_px: float, v_px: float, half_px: int, cp: ColourPass,
                  min_area_px: float = 4.0, grow_px: int = 2) -> DiscFix | None:
     """Sub-pixel centre of the red disc nearest to (u_px, v_px) inside a (2*half_px+1)^2 window.
