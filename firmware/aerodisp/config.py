@@ -195,6 +195,9 @@ class LogbookConfig:
     queue_max_records: int = field(default=4096, metadata=rng(16))
     queue_max_frames: int = field(default=32, metadata=rng(1, 1024))  # frames awaiting crops (memory bound)
     crop_layout: str = field(default="mosaic", metadata=choices("mosaic", "per_target"))  # one image/frame or one/target
+    # RGB crops as B, G, R planes (mono8, zstd-1 2-3x faster on camera BGR) or interleaved bgr8 (colour in
+    # Foxglove); both lossless: logbook/images.py
+    crop_rgb_encoding: str = field(default="bgr8_planar", metadata=choices("bgr8_planar", "bgr8"))
 
 
 @dataclass(frozen=True)

@@ -12,6 +12,10 @@ logger_zstd_floor_ms_per_s: CPU of zstd-1 + the two CRC-32s the writer runs (ISA
     in one continuous loop right after each trial: the part no Python change can remove, and a gauge of
     how loaded the machine was. (Until the sha256 left the writer it was included here: ~3.5 ms/s more.)
 
+logger_cpu_ms_per_s_bgr8 (and _mb_ / _floor_): the same workload with interleaved bgr8 crops instead of
+    the default planar ones (LogbookConfig.crop_rgb_encoding), in trials alternating with the default's
+    last ones: what the planar layout saves, measured in the same stretch of the host's speed.
+
 Five trials of 4 s; the CPU figures are the minimum over the trials (on a shared 2-core machine
 other processes only ever add to a thread's CPU time, through cache and core contention), the
 median is reported beside it (logger_cpu_ms_per_s_median).
@@ -35,8 +39,9 @@ from aerodisp.logbook.recorder import Recorder
 from aerodisp.logbook.synth import Workload, feed, session
 
 DURATION_S = 4.0
-TRIALS = 5  # the host's speed drifts by up to 1.7x over minutes (the zstd floor: 29-57 ms/s): more
-# trials find a quiet stretch more often; each trial's figure is in logger_cpu_ms_per_s_trials
+TRIALS = 5  # the host's speed drifts by up to 2x over minutes (the zstd floor of bgr8 crops: 29-63 ms/s):
+# more trials find a quiet stretch more often; each trial's figure is in logger_cpu_ms_per_s_trials
+BGR8_TRIALS = 2
 
 
 def _floor_ms(d: Path, data_s: float) -> float:
@@ -53,11 +58,13 @@ def _floor_ms(d: Path, data_s: float) -> float:
     return (time.thread_time() - t0) * 1000 / data_s
 
 
-def _trial() -> dict:
+def _trial(rgb_encoding: str | None = None) -> dict:
     d = Path(tempfile.mkdtemp(prefix="bench_logbook_"))
     try:
         cfg = replace(LogbookConfig(), reserve_mb=0.0, full_frame_hz=0.0, full_depth_hz=5.0, crop_rgb_px=64,
                       crop_depth_px=32)
+        if rgb_encoding:
+            cfg = replace(cfg, crop_rgb_encoding=rgb_encoding)
         wl = Workload(n_targets=8)
         rec = Recorder(cfg, d, session())
         c0, t0 = time.process_time(), time.monotonic()
@@ -69,13 +76,18 @@ def _trial() -> dict:
         data_s = frames / 60.0
         return {"cpu": s["writer_cpu_s"] * 1000 / data_s, "proc": proc * 1000 / wall,
                 "mb": s["written_bytes"] / 1e6 / data_s, "msgs": s["messages"] / data_s, "dropped": s["dropped"],
-                "zstd": s["zstd_level"], "layout": cfg.crop_layout, "floor": _floor_ms(d, data_s)}
+                "zstd": s["zstd_level"], "layout": cfg.crop_layout, "rgb": cfg.crop_rgb_encoding,
+                "floor": _floor_ms(d, data_s)}
     finally:
         shutil.rmtree(d, ignore_errors=True)
 
 
 def run() -> dict:
-    trials = [_trial() for _ in range(TRIALS)]
+    trials, bgr8 = [], []
+    for k in range(TRIALS):
+        trials.append(_trial())
+        if k >= TRIALS - BGR8_TRIALS:
+            bgr8.append(_trial("bgr8"))
     cpu = sorted(t["cpu"] for t in trials)
     return {
         "logger_cpu_ms_per_s": round(cpu[0], 1),
@@ -89,6 +101,10 @@ def run() -> dict:
         "logger_dropped": sum(t["dropped"] for t in trials),
         "logger_zstd_level": trials[0]["zstd"],
         "logger_crop_layout": trials[0]["layout"],
+        "logger_crop_rgb_encoding": trials[0]["rgb"],
+        "logger_cpu_ms_per_s_bgr8": round(min(t["cpu"] for t in bgr8), 1),
+        "logger_mb_per_s_bgr8": round(sum(t["mb"] for t in bgr8) / len(bgr8), 2),
+        "logger_zstd_floor_ms_per_s_bgr8": round(min(t["floor"] for t in bgr8), 1),
     }
 
 

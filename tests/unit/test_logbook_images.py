@@ -70,12 +70,15 @@ def _red_centroid(bgr: np.ndarray) -> tuple[float, float]:
 
 
 @pytest.mark.parametrize("layout", ["mosaic", "per_target"])
-def test_crops_in_the_log_remeasure_to_the_full_image_centre(tmp_path, layout):
+@pytest.mark.parametrize("rgb_encoding", ["bgr8_planar", "bgr8"])
+def test_crops_in_the_log_remeasure_to_the_full_image_centre(tmp_path, layout, rgb_encoding):
     wl = Workload(n_targets=4, seed=5)
     cfg = replace(LogbookConfig(), reserve_mb=0.0, record_on_start=True, full_frame_hz=0.0, full_depth_hz=0.0,
-                  crop_layout=layout)
+                  crop_layout=layout, crop_rgb_encoding=rgb_encoding)
     # a red dot at a sub-pixel position, one of them at the border (its crop is shifted, not cut)
     rgb = np.full((400, 640, 3), 200, np.uint8)
+    rgb[..., 0] = 180 + np.arange(640) % 19  # B, G and R differ, and change along rows and columns: planes or
+    rgb[..., 1] = 185 + (np.arange(400) % 13)[:, None]  # tiles mixed up would not compare equal
     centres = {"a": (100.3, 120.7), "b": (400.6, 250.2), "edge": (11.4, 388.5)}
     shift = 4
     for u, v in centres.values():
@@ -93,12 +96,15 @@ def test_crops_in_the_log_remeasure_to_the_full_image_centre(tmp_path, layout):
     topics: set[str] = set()
     f = next(tmp_path.rglob("*.mcap"))
 
+    layouts: dict[str, tuple[str, str | None]] = {}
+
     def keep(_schema, ch, m):
         if ch.topic.startswith("/camera/"):
             topics.add(ch.topic)
             img = images.decode_raw_image(m.data)
             kind = "depth" if img.encoding == "16UC1" else "rgb"
-            for name, x0, y0, px in images.tiles(img):
+            layouts[kind] = (img.encoding, ch.metadata.get("pixels"))
+            for name, x0, y0, px in images.tiles(img, ch.metadata.get("pixels")):
                 crops[(name, kind)] = (x0, y0, px)
 
     scan(f, keep)
@@ -107,6 +113,9 @@ def test_crops_in_the_log_remeasure_to_the_full_image_centre(tmp_path, layout):
     else:
         assert topics == {f"/camera/crop/{k}/{kind}" for k in centres for kind in ("rgb", "depth")}
     assert set(crops) == {(k, kind) for k in centres for kind in ("rgb", "depth")}
+    # what Foxglove is told: planar crops are a mono8 image; the channel says how to read them back
+    assert layouts["rgb"] == (("mono8", "bgr8_planar") if rgb_encoding == "bgr8_planar" else ("bgr8", None))
+    assert layouts["depth"] == ("16UC1", None)
     for k, (u, v) in centres.items():
         x0, y0, px = crops[(k, "rgb")]
         assert px.shape == (64, 64, 3)
@@ -130,16 +139,34 @@ def test_direct_buffer_encoders_write_what_the_reference_path_writes():
     u = [c[0] + 0.37 for c in wl.centres] + [3.0]  # the last one at the border: shifted window
     v = [c[1] - 0.21 for c in wl.centres] + [398.0]
     names = wl.names + ["edge"]
-    for img, size, enc in ((rgb, 64, "bgr8"), (depth, 32, "16UC1"), (depth.astype(np.uint16), 32, "16UC1")):
+    cases = ((rgb, 64, "bgr8"), (rgb, 64, "bgr8_planar"), (depth, 32, "16UC1"), (depth.astype(np.uint16), 32, "16UC1"))
+    for img, size, enc in cases:
         x0s, y0s, w, h = images.crop_windows(img.shape[1], img.shape[0], u, v, size)
         assert min(x0s) == 0 and max(y0s) == img.shape[0] - h
         fid = images.mosaic_frame_id(names, x0s, y0s)
         tiles_ = np.concatenate([img[y0:y0 + h, x0:x0 + w] for x0, y0 in zip(x0s, y0s, strict=True)], axis=1)
-        ref_px = images.depth_to_16uc1(tiles_) if enc == "16UC1" else tiles_
+        ref_px, wire = _reference_pixels(tiles_, enc)
         got = images.encode_mosaic(123_456_789_012, fid, enc, img, x0s, y0s, w, h)
-        assert bytes(got) == images.encode_raw_image(123_456_789_012, fid, enc, ref_px)
+        assert bytes(got) == images.encode_raw_image(123_456_789_012, fid, wire, ref_px)
         full = images.encode_image(5, "full@x0=0,y0=0", enc, img)
-        full_px = images.depth_to_16uc1(img) if enc == "16UC1" else img
-        assert bytes(full) == images.encode_raw_image(5, "full@x0=0,y0=0", enc, full_px)
+        full_px, _ = _reference_pixels(img, enc)
+        assert bytes(full) == images.encode_raw_image(5, "full@x0=0,y0=0", wire, full_px)
         dec = images.decode_raw_image(bytes(full))
-        assert (dec.width, dec.height) == (640, 400) and np.array_equal(dec.pixels, full_px)
+        assert (dec.width, dec.height) == full_px.shape[1::-1] and np.array_equal(dec.pixels, full_px)
+        back = images.tiles(replace(dec, frame_id="full@x0=0,y0=0"), "bgr8_planar" if enc == "bgr8_planar" else None)
+        assert np.array_equal(back[0][3], images.depth_to_16uc1(img) if enc == "16UC1" else img)
+
+
+def _reference_pixels(px: np.ndarray, enc: str) -> tuple[np.ndarray, str]:
+    """What a RawImage of `px` holds by the slow obvious route, and its wire encoding."""
+    if enc == "16UC1":
+        return images.depth_to_16uc1(px), enc
+    if enc == "bgr8_planar":  # B rows, then G rows, then R rows
+        return np.concatenate([px[..., 0], px[..., 1], px[..., 2]], axis=0), "mono8"
+    return px, enc
+
+
+def test_a_planar_crop_image_that_is_not_three_planes_is_refused():
+    img = images.decode_raw_image(images.encode_raw_image(1, "a@x0=0,y0=0", "mono8", np.zeros((64, 64), np.uint8)))
+    with pytest.raises(ValueError, match="bgr8_planar crop image must be mono8, 3 planes high"):
+        images.tiles(img, "bgr8_planar")

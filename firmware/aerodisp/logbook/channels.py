@@ -48,11 +48,15 @@ def record_channel(cls: type) -> ChannelSpec:
                        JSON_MESSAGE_ENCODING, meta)
 
 
-def image_channel(topic: str, depth: bool) -> ChannelSpec:
-    if depth:
+def image_channel(topic: str, encoding: str) -> ChannelSpec:
+    """A RawImage channel; `encoding` is a RawImage encoding or images.PLANAR_BGR (sent as mono8, with a
+    "pixels" entry that tells images.tiles how to read it back)."""
+    if encoding == "16UC1":
         meta = (("encoding", "16UC1"), ("depth_units_per_mm", str(images.DEPTH_UNITS_PER_MM)))
+    elif encoding == images.PLANAR_BGR:
+        meta = (("encoding", "mono8"), ("pixels", images.PLANAR_BGR), ("planes", "B, G, R from top to bottom"))
     else:
-        meta = (("encoding", "bgr8"),)
+        meta = (("encoding", encoding),)
     return ChannelSpec(topic, images.RAW_IMAGE_SCHEMA_NAME, IMAGE_SCHEMA_ENCODING,
                        images.RAW_IMAGE_SCHEMA.encode(), IMAGE_MESSAGE_ENCODING, meta)
 

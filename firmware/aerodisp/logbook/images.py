@@ -10,7 +10,14 @@ side in the order of the frame_id's ";"-separated entries: one message per frame
 target (the per-message cost was most of the logger's Python time), and Foxglove shows every target
 at once. `tiles()` splits either layout back into crops.
 
-RGB is "bgr8" (OpenCV order, lossless). Depth is "16UC1" in units of 0.2 mm (value = mm * 5,
+RGB crops are "bgr8_planar" by default (LogbookConfig.crop_rgb_encoding): the same lossless BGR
+bytes, as three planes stacked top to bottom (B, then G, then R) in one "mono8" RawImage 3h rows
+high, so Foxglove shows them as three grey strips (the red targets bright in the bottom one). zstd-1
+compresses interleaved camera BGR (chroma at half resolution, from the ISP's YUV 4:2:0) at 120-250
+MB/s because it keeps finding short spurious matches, and the same pixels as planes at 2-3x that, for
+8-10 % more bytes (README, logbook "### Cost"). The channel's metadata says which layout it holds
+(pixels = "bgr8_planar"); tiles() takes it and gives back HxWx3 BGR either way. Full RGB frames
+stay "bgr8" (OpenCV order, lossless), to be looked at in colour. Depth is "16UC1" in units of 0.2 mm (value = mm * 5,
 0 = no depth, saturating at 13107 mm): a quantisation of 0.058 mm RMS, far below the stereo noise,
 and half the bytes of 32FC1.
 """
@@ -47,6 +54,7 @@ _BYTES_PER_PIXEL = {"bgr8": 3, "rgb8": 3, "mono8": 1, "16UC1": 2, "mono16": 2, "
 _DTYPE = {"bgr8": np.uint8, "rgb8": np.uint8, "mono8": np.uint8, "16UC1": np.uint16, "mono16": np.uint16,
           "32FC1": np.float32}
 _CHANNELS = {k: _BYTES_PER_PIXEL[k] // np.dtype(t).itemsize for k, t in _DTYPE.items()}
+PLANAR_BGR = "bgr8_planar"  # a layout of ours, not a RawImage encoding: on the wire it is mono8, 3x as high
 
 
 def _pad4(n: int) -> int:
@@ -74,7 +82,11 @@ def encode_raw_image(t_ns: int, frame_id: str, encoding: str, pixels: np.ndarray
 
 
 def mosaic_header(t_ns: int, frame_id: str, encoding: str, n: int, w: int, h: int) -> tuple[bytes, int]:
-    """(CDR header, whole message size in bytes) of a RawImage of n tiles of w x h side by side."""
+    """(CDR header, whole message size in bytes) of a RawImage of n tiles of w x h side by side
+    (PLANAR_BGR: a mono8 image of their B, G and R planes, 3h rows)."""
+    if encoding == PLANAR_BGR:
+        head = _header(t_ns, frame_id, "mono8", n * w, 3 * h)
+        return head, len(head) + 3 * h * n * w
     head = _header(t_ns, frame_id, encoding, n * w, h)
     return head, len(head) + h * n * w * _BYTES_PER_PIXEL[encoding]
 
@@ -86,9 +98,12 @@ def fill_mosaic(buf: np.ndarray, head: bytes, encoding: str, img: np.ndarray, x0
     copied once, straight from the frame. For "16UC1" img is depth in mm (as depth_to_16uc1 takes it):
     cut into a tile row of its own dtype first, then cast into the buffer by the same OpenCV cast."""
     n = len(x0s)
+    buf[:len(head)] = np.frombuffer(head, np.uint8)
+    if encoding == PLANAR_BGR:
+        _fill_planes(buf[len(head):].reshape(3, h, n * w), img, x0s, y0s, w, h)
+        return
     ch = _CHANNELS[encoding]
     shape = (h, n * w, ch) if ch > 1 else (h, n * w)
-    buf[:len(head)] = np.frombuffer(head, np.uint8)
     out = buf[len(head):].view(_DTYPE[encoding]).reshape(shape)
     convert = encoding == "16UC1"  # 16UC1 tiles come from a depth frame in mm, whatever its dtype
     if convert and n == 1:  # one tile (a full frame): cast straight from the frame
@@ -101,6 +116,19 @@ def fill_mosaic(buf: np.ndarray, head: bytes, encoding: str, img: np.ndarray, x0
         dst[:, k * w:(k + 1) * w] = img[y0:y0 + h, x0:x0 + w]
     if convert:
         _depth_cast(dst, out)
+
+
+def _fill_planes(planes: np.ndarray, img: np.ndarray, x0s: list[int], y0s: list[int], w: int, h: int) -> None:
+    """The tiles of a BGR image side by side, split into planes[0..2] (each a contiguous h x n*w view of
+    the message). One tile row is gathered interleaved first, then split by one cv2.split: 8 tiles cost
+    27 us against 43 us for one split per tile (numpy's strided transpose: 34 us for the row alone)."""
+    n = len(x0s)
+    row = img[y0s[0]:y0s[0] + h, x0s[0]:x0s[0] + w] if n == 1 else np.empty((h, n * w, 3), np.uint8)
+    if n > 1:
+        for k in range(n):
+            x0, y0 = x0s[k], y0s[k]
+            row[:, k * w:(k + 1) * w] = img[y0:y0 + h, x0:x0 + w]
+    cv2.split(row, [planes[0], planes[1], planes[2]])  # writes into the views given: no copy after
 
 
 def encode_mosaic(t_ns: int, frame_id: str, encoding: str, img: np.ndarray, x0s: list[int], y0s: list[int],
@@ -202,14 +230,21 @@ def mosaic_frame_id(names: list[str], x0s: list[int], y0s: list[int]) -> str:
     return MOSAIC_SEP.join(f"{n}@x0={x},y0={y}" for n, x, y in zip(names, x0s, y0s, strict=True))
 
 
-def tiles(img: RawImage) -> list[tuple[str, int, int, np.ndarray]]:
+def tiles(img: RawImage, pixels: str | None = None) -> list[tuple[str, int, int, np.ndarray]]:
     """The crops in a crop image (a mosaic, or a single crop): (target, x0, y0, pixels), where pixel
-    (col, row) of a crop is (col + x0, row + y0) in the full image."""
+    (col, row) of a crop is (col + x0, row + y0) in the full image. `pixels` is the channel's metadata
+    entry of that name: PLANAR_BGR crops come back as HxWx3 BGR, like bgr8 ones."""
     parts = [crop_origin(p) for p in img.frame_id.split(MOSAIC_SEP)]
     if img.width % len(parts):
         raise ValueError(f"crop image {img.width} px wide does not split into {len(parts)} tiles")
     tw = img.width // len(parts)
-    return [(name, x0, y0, img.pixels[:, k * tw:(k + 1) * tw]) for k, (name, x0, y0) in enumerate(parts)]
+    px = img.pixels
+    if pixels == PLANAR_BGR:
+        if img.encoding != "mono8" or img.height % 3:
+            raise ValueError(f"a {PLANAR_BGR} crop image must be mono8, 3 planes high, not {img.encoding} "
+                             f"{img.width}x{img.height}")
+        px = np.ascontiguousarray(px.reshape(3, img.height // 3, img.width).transpose(1, 2, 0))
+    return [(name, x0, y0, px[:, k * tw:(k + 1) * tw]) for k, (name, x0, y0) in enumerate(parts)]
 
 
 def depth_to_16uc1(depth_mm: np.ndarray) -> np.ndarray:

@@ -323,25 +323,24 @@ class Recorder:
         f.write(chs.RECORD_CHANNELS[type(rec)], rec.t_mono_ns, messages.encode_json(rec), getattr(rec, "seq", 0))
         self._messages += 1
 
-    def _img_spec(self, topic: str, depth: bool) -> chs.ChannelSpec:
+    def _img_spec(self, topic: str, encoding: str) -> chs.ChannelSpec:
         spec = self._img_specs.get(topic)
         if spec is None:
-            spec = self._img_specs[topic] = chs.image_channel(topic, depth)
+            spec = self._img_specs[topic] = chs.image_channel(topic, encoding)
         return spec
 
-    def _write_tiles(self, topic: str, depth: bool, t_ns: int, seq: int, frame_id: str, img: np.ndarray,
+    def _write_tiles(self, topic: str, enc: str, t_ns: int, seq: int, frame_id: str, img: np.ndarray,
                      x0s: list[int], y0s: list[int], w: int, h: int) -> None:
         """One RawImage message of the tiles (a mosaic, a crop or a whole frame), encoded in its place
         in the chunk."""
-        enc = "16UC1" if depth else "bgr8"
         head, size = images.mosaic_header(t_ns, frame_id, enc, len(x0s), w, h)
-        self._seg.file.write_into(self._img_spec(topic, depth), t_ns, seq, size, images.fill_mosaic, head, enc, img,
+        self._seg.file.write_into(self._img_spec(topic, enc), t_ns, seq, size, images.fill_mosaic, head, enc, img,
                                   x0s, y0s, w, h)
         self._messages += 1
 
-    def _write_image(self, topic: str, depth: bool, t_ns: int, seq: int, frame_id: str, px: np.ndarray) -> None:
+    def _write_image(self, topic: str, enc: str, t_ns: int, seq: int, frame_id: str, px: np.ndarray) -> None:
         h, w = px.shape[:2]
-        self._write_tiles(topic, depth, t_ns, seq, frame_id, px, [0], [0], w, h)
+        self._write_tiles(topic, enc, t_ns, seq, frame_id, px, [0], [0], w, h)
 
     def _write_frame(self, frame: Frame, meas: messages.Measurement) -> None:
         t, seq, rgb, depth = frame.t_mono_ns, frame.seq, frame.rgb, frame.depth_mm
@@ -351,27 +350,26 @@ class Recorder:
             names = [ts.name for ts in seen]
             u = [ts.u_px for ts in seen]
             v = [ts.v_px for ts in seen]
-            self._write_crops(names, rgb, u, v, self.cfg.crop_rgb_px, False, t, seq)
+            self._write_crops(names, rgb, u, v, self.cfg.crop_rgb_px, "rgb", self.cfg.crop_rgb_encoding, t, seq)
             if depth is not None:
                 dh, dw = depth.shape[:2]
                 if (dh, dw) != (h, w):  # on the RGB grid by contract; scaled in case a source delivers it smaller
                     u, v = [x * dw / w for x in u], [y * dh / h for y in v]
-                self._write_crops(names, depth, u, v, self.cfg.crop_depth_px, True, t, seq)
+                self._write_crops(names, depth, u, v, self.cfg.crop_depth_px, "depth", "16UC1", t, seq)
         if self._rate_rgb.due(t):
-            self._write_image(chs.FULL_RGB_TOPIC, False, t, seq, _FULL_ID, rgb)
+            self._write_image(chs.FULL_RGB_TOPIC, "bgr8", t, seq, _FULL_ID, rgb)
         if depth is not None and self._rate_depth.due(t):
-            self._write_image(chs.FULL_DEPTH_TOPIC, True, t, seq, _FULL_ID, depth)
+            self._write_image(chs.FULL_DEPTH_TOPIC, "16UC1", t, seq, _FULL_ID, depth)
 
     def _write_crops(self, names: list[str], img: np.ndarray, u: list[float], v: list[float], size_px: int,
-                     depth: bool, t: int, seq: int) -> None:
+                     kind: str, enc: str, t: int, seq: int) -> None:
         x0s, y0s, cw, ch = images.crop_windows(img.shape[1], img.shape[0], u, v, size_px)
-        kind = "depth" if depth else "rgb"
         if self.cfg.crop_layout == "mosaic":
-            self._write_tiles(chs.mosaic_topic(kind), depth, t, seq, images.mosaic_frame_id(names, x0s, y0s), img,
+            self._write_tiles(chs.mosaic_topic(kind), enc, t, seq, images.mosaic_frame_id(names, x0s, y0s), img,
                               x0s, y0s, cw, ch)
             return
         for name, x0, y0 in zip(names, x0s, y0s, strict=True):
-            self._write_image(chs.crop_topic(name, kind), depth, t, seq, images.origin_frame_id(name, x0, y0),
+            self._write_image(chs.crop_topic(name, kind), enc, t, seq, images.origin_frame_id(name, x0, y0),
                               img[y0:y0 + ch, x0:x0 + cw])
 
     # ---- segments and files ------------------------------------------------------------------
