@@ -14,6 +14,7 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from aerodisp.logbook import mcap_shims
+from aerodisp.logbook.mcapfile import _CheckedFile
 from aerodisp.logbook.synth import Workload
 
 
@@ -22,8 +23,8 @@ def _image_messages(n: int) -> list[bytes]:
     return [wl.rgb_pool[i % len(wl.rgb_pool)][40 + i % 50:104 + i % 50, 60:124].tobytes() for i in range(n)]
 
 
-def _write(msgs: list[bytes], fast: bool, in_place: bool = False) -> bytes:
-    out = io.BytesIO()
+def _write(msgs: list[bytes], fast: bool, in_place: bool = False, path=None) -> bytes:
+    out = io.BytesIO() if path is None else _CheckedFile(path)  # the recorder's file: chunks go out by writev
     w = Writer(out, chunk_size=64 * 1024, compression=CompressionType.ZSTD)
     add = None
     if fast:
@@ -45,7 +46,10 @@ def _write(msgs: list[bytes], fast: bool, in_place: bool = False) -> bytes:
         else:
             w.add_message(cid, t, m, t, i)
     w.finish()
-    return out.getvalue()
+    if path is None:
+        return out.getvalue()
+    out.raw.close()
+    return path.read_bytes()
 
 
 def _chunks(data: bytes) -> list[Chunk]:
@@ -89,14 +93,18 @@ def test_chunks_are_zstd_level_1_in_the_writer_thread_and_level_3_elsewhere():
     assert size3 < size1 < 1.15 * size3, (size1, size3)
 
 
-def test_fast_message_path_writes_the_stock_writers_bytes():
+def test_fast_message_path_writes_the_stock_writers_bytes(tmp_path):
+    """The fast message path and the fast chunk finalisation (FastAdd) against mcap's own writer."""
     msgs = _image_messages(40) + [b"", b"x" * 3, b"y" * 70_000]
     stock = _in_thread(lambda: _write(msgs, fast=False))
+    assert len(_chunks(stock)) >= 6
     fast = _in_thread(lambda: _write(msgs, fast=True))
     assert fast == stock
     assert mcap_shims.shim_active()
     in_place = _in_thread(lambda: _write(msgs, fast=True, in_place=True))
     assert in_place == stock
+    on_disk = _in_thread(lambda: _write(msgs, fast=True, path=tmp_path / "a.mcap"))
+    assert on_disk == stock
 
 
 def test_chunk_crcs_from_the_fast_crc_are_zlibs():

@@ -19,7 +19,12 @@ image is encoded straight into its place in the chunk (FastAdd.reserve), so its 
 once, from the frame into the chunk that zstd then reads (no message buffer, no BytesIO copy, no
 growing and reallocating per chunk).
 
-3. The CRC-32 of every chunk (mcap.writer's module global `zlib`, used only for `crc32`): the same
+3. A faster Writer.__finalize_chunk (FastAdd installs it on its writer): the chunk record and its
+message indexes packed by struct and handed to the file in one writev, instead of mcap's record
+objects, a RecordBuilder per record and three writes; byte-identical (tested). It was ~95 us a
+chunk, 2.5 ms per second of data.
+
+4. The CRC-32 of every chunk (mcap.writer's module global `zlib`, used only for `crc32`): the same
 IEEE CRC-32 from ISA-L (carry-less multiply, >10x zlib's speed), when `isal` is importable. It was
 ~4 ms of the writer's CPU per second of data; the value is identical (tested), so every reader checks it.
 """
@@ -116,6 +121,10 @@ def use_level_in_this_thread(level: int) -> int:
 
 _MSG_HEADER = struct.Struct("<BQHIQQ")  # opcode, record length, channel id, sequence, log time, publish time
 _MSG_FIXED = 2 + 4 + 8 + 8
+# Chunk record up to its compressed records: opcode, record length, message start and end time, uncompressed
+# size, uncompressed CRC, the compression as a length-prefixed string (4 bytes: "zstd"), records length
+_CHUNK_HEAD = struct.Struct("<BQQQQII4sQ")
+_CHUNK_FIXED = _CHUNK_HEAD.size - 9
 
 
 class _ChunkBuffer:
@@ -179,9 +188,12 @@ def _fast_chunk_builder():
         """Same record, one struct.pack instead of two packs and two writes per message."""
 
         def write(self, stream) -> None:
+            stream._buffer.write(self.pack())
+
+        def pack(self) -> bytes:
             n = len(self.records)
             flat = [x for rec in self.records for x in rec]
-            stream._buffer.write(struct.pack(f"<BQHI{2 * n}Q", 0x07, 6 + 16 * n, self.channel_id, 16 * n, *flat))
+            return struct.pack(f"<BQHI{2 * n}Q", 0x07, 6 + 16 * n, self.channel_id, 16 * n, *flat)
 
     class ChunkRecords(RecordBuilder):
         """RecordBuilder over a _ChunkBuffer: end() returns the chunk as a view and starts the next one
@@ -264,6 +276,8 @@ class FastAdd:
     message before anything reads the chunk."""
 
     def __init__(self, writer) -> None:
+        from mcap.writer import CompressionType, IndexType
+
         self._w = writer
         self._stats = writer._Writer__statistics
         self._counts = self._stats.channel_message_counts
@@ -271,6 +285,53 @@ class FastAdd:
         self._buf = self._builder.record_writer._buffer
         self._chunk_size = writer._Writer__chunk_size
         self._finalize = writer._Writer__finalize_chunk
+        if writer._Writer__compression == CompressionType.ZSTD and not writer._Writer__enable_data_crcs:
+            self._stream = writer._Writer__stream
+            self._records = writer._Writer__record_builder
+            self._chunk_indices = writer._Writer__chunk_indices
+            self._crcs = writer._Writer__enable_crcs
+            self._message_indexes = bool(writer._Writer__index_types & IndexType.MESSAGE)
+            # an instance attribute shadows the class's method: finish() and flush() call this one too
+            writer._Writer__finalize_chunk = self._finalize = self._finalize_chunk
+
+    def _finalize_chunk(self) -> None:
+        """Writer.__finalize_chunk, same bytes and same summary state, with one write."""
+        import mcap.writer
+        from mcap.records import ChunkIndex
+
+        b = self._builder
+        if b.num_messages == 0:
+            return
+        self._stats.chunk_count += 1
+        data = b.end()
+        packed = mcap.writer.zstandard.compress(data)  # through the level shim, like the stock method
+        crc = mcap.writer.zlib.crc32(data) if self._crcs else 0
+        if self._records.count:  # records waiting outside the chunk go first, as the stock __flush does
+            self._w._Writer__flush()
+        start = self._stream.tell()
+        parts = [_CHUNK_HEAD.pack(0x06, _CHUNK_FIXED + len(packed), b.message_start_time, b.message_end_time,
+                                  len(data), crc, 4, b"zstd", len(packed)), packed]
+        chunk_length = len(parts[0]) + len(packed)
+        offsets: dict[int, int] = {}
+        index_length = 0
+        if self._message_indexes:
+            for cid, index in b.message_indices.items():
+                offsets[cid] = start + chunk_length + index_length
+                rec = index.pack()
+                parts.append(rec)
+                index_length += len(rec)
+        writev = getattr(self._stream, "writev", None)  # mcapfile._CheckedFile has it; a BytesIO does not
+        if writev is not None:
+            writev(parts)
+        else:
+            for part in parts:
+                self._stream.write(part)
+        self._chunk_indices.append(ChunkIndex(
+            message_start_time=b.message_start_time, message_end_time=b.message_end_time,
+            chunk_start_offset=start, chunk_length=chunk_length, message_index_offsets=offsets,
+            message_index_length=index_length, compression="zstd", compressed_size=len(packed),
+            uncompressed_size=len(data)))
+        b.reset()
 
     def _count(self, cid: int, t: int) -> None:
         if self._buf.pos > self._chunk_size:

@@ -38,17 +38,30 @@ class _CheckedFile:
 
     def write(self, data) -> int:
         n = len(data)
-        if not n:
-            return 0
-        done = self.raw.write(data)  # first: a failed write must not be counted as written
-        while done < n:  # a short write (a signal, a medium filling up): the rest, or the error
-            more = self.raw.write(memoryview(data)[done:])
+        if n:
+            self._rest(memoryview(data), self.raw.write(data))  # first: a failed write must not be counted
+            self.crc = mcap_shims.crc32(data, self.crc)
+            self.pos += n
+        return n
+
+    def writev(self, parts: list) -> int:
+        """Several buffers in one system call (a chunk record and its message indexes)."""
+        n = sum(len(p) for p in parts)
+        done = os.writev(self.raw.fileno(), parts)
+        if done < n:
+            self._rest(memoryview(b"".join(parts)), done)
+        for p in parts:
+            self.crc = mcap_shims.crc32(p, self.crc)
+        self.pos += n
+        return n
+
+    def _rest(self, data: memoryview, done: int) -> None:
+        """After a short write (a signal, a medium filling up): the rest, or the error."""
+        while done < len(data):
+            more = self.raw.write(data[done:])
             if not more:
                 raise OSError(errno.ENOSPC, "short write")
             done += more
-        self.crc = mcap_shims.crc32(data, self.crc)
-        self.pos += n
-        return n
 
     def tell(self) -> int:
         return self.pos
