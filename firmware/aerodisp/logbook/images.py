@@ -17,9 +17,10 @@ compresses interleaved camera BGR (chroma at half resolution, from the ISP's YUV
 MB/s because it keeps finding short spurious matches, and the same pixels as planes at 2-3x that, for
 8-10 % more bytes (README, logbook "### Cost"). The channel's metadata says which layout it holds
 (pixels = "bgr8_planar"); tiles() takes it and gives back HxWx3 BGR either way. Full RGB frames
-stay "bgr8" (OpenCV order, lossless), to be looked at in colour. Depth is "16UC1" in units of 0.2 mm (value = mm * 5,
-0 = no depth, saturating at 13107 mm): a quantisation of 0.058 mm RMS, far below the stereo noise,
-and half the bytes of 32FC1.
+stay "bgr8" (OpenCV order, lossless), to be looked at in colour.
+
+Depth is "16UC1" in units of 0.2 mm (value = mm * 5, 0 = no depth, saturating at 13107 mm): a
+quantisation of 0.058 mm RMS, far below the stereo noise, and half the bytes of 32FC1.
 """
 
 from __future__ import annotations
@@ -95,8 +96,9 @@ def fill_mosaic(buf: np.ndarray, head: bytes, encoding: str, img: np.ndarray, x0
                 w: int, h: int) -> None:
     """Write the message (`head` from mosaic_header, then the tiles img[y0:y0+h, x0:x0+w]) into buf, a
     uint8 array of exactly the message's size (its place in an MCAP chunk, see mcap_shims), each tile
-    copied once, straight from the frame. For "16UC1" img is depth in mm (as depth_to_16uc1 takes it):
-    cut into a tile row of its own dtype first, then cast into the buffer by the same OpenCV cast."""
+    copied once, straight from the frame (PLANAR_BGR: gathered into one row, then split into the three
+    planes). For "16UC1" img is depth in mm (as depth_to_16uc1 takes it): cut into a tile row of its own
+    dtype first, then cast into the buffer by the same OpenCV cast."""
     n = len(x0s)
     buf[:len(head)] = np.frombuffer(head, np.uint8)
     if encoding == PLANAR_BGR:
@@ -122,11 +124,11 @@ def _fill_planes(planes: np.ndarray, img: np.ndarray, x0s: list[int], y0s: list[
     """The tiles of a BGR image side by side, split into planes[0..2] (each a contiguous h x n*w view of
     the message). One tile row is gathered interleaved first, then split by one cv2.split: 8 tiles cost
     27 us against 43 us for one split per tile (numpy's strided transpose: 34 us for the row alone)."""
-    n = len(x0s)
-    row = img[y0s[0]:y0s[0] + h, x0s[0]:x0s[0] + w] if n == 1 else np.empty((h, n * w, 3), np.uint8)
-    if n > 1:
-        for k in range(n):
-            x0, y0 = x0s[k], y0s[k]
+    if len(x0s) == 1:
+        row = img[y0s[0]:y0s[0] + h, x0s[0]:x0s[0] + w]
+    else:
+        row = np.empty((h, len(x0s) * w, 3), np.uint8)
+        for k, (x0, y0) in enumerate(zip(x0s, y0s, strict=True)):
             row[:, k * w:(k + 1) * w] = img[y0:y0 + h, x0:x0 + w]
     cv2.split(row, [planes[0], planes[1], planes[2]])  # writes into the views given: no copy after
 

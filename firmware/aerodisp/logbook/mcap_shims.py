@@ -276,6 +276,8 @@ class FastAdd:
     message before anything reads the chunk."""
 
     def __init__(self, writer) -> None:
+        import mcap.writer
+        from mcap.records import ChunkIndex
         from mcap.writer import CompressionType, IndexType
 
         self._w = writer
@@ -291,21 +293,20 @@ class FastAdd:
             self._chunk_indices = writer._Writer__chunk_indices
             self._crcs = writer._Writer__enable_crcs
             self._message_indexes = bool(writer._Writer__index_types & IndexType.MESSAGE)
+            self._mcap_writer, self._chunk_index = mcap.writer, ChunkIndex
             # an instance attribute shadows the class's method: finish() and flush() call this one too
             writer._Writer__finalize_chunk = self._finalize = self._finalize_chunk
 
     def _finalize_chunk(self) -> None:
         """Writer.__finalize_chunk, same bytes and same summary state, with one write."""
-        import mcap.writer
-        from mcap.records import ChunkIndex
-
         b = self._builder
         if b.num_messages == 0:
             return
         self._stats.chunk_count += 1
         data = b.end()
-        packed = mcap.writer.zstandard.compress(data)  # through the level shim, like the stock method
-        crc = mcap.writer.zlib.crc32(data) if self._crcs else 0
+        mw = self._mcap_writer  # its zstandard and zlib globals, as the stock method reads them: the shims
+        packed = mw.zstandard.compress(data)
+        crc = mw.zlib.crc32(data) if self._crcs else 0
         if self._records.count:  # records waiting outside the chunk go first, as the stock __flush does
             self._w._Writer__flush()
         start = self._stream.tell()
@@ -326,7 +327,7 @@ class FastAdd:
         else:
             for part in parts:
                 self._stream.write(part)
-        self._chunk_indices.append(ChunkIndex(
+        self._chunk_indices.append(self._chunk_index(
             message_start_time=b.message_start_time, message_end_time=b.message_end_time,
             chunk_start_offset=start, chunk_length=chunk_length, message_index_offsets=offsets,
             message_index_length=index_length, compression="zstd", compressed_size=len(packed),
