@@ -39,7 +39,9 @@ class _CheckedFile:
     def write(self, data) -> int:
         n = len(data)
         if n:
-            self._rest(memoryview(data), self.raw.write(data))  # first: a failed write must not be counted
+            done = self.raw.write(data)  # first: a failed write must not be counted as written
+            if done < n:
+                self._rest(memoryview(data), done)
             self.crc = mcap_shims.crc32(data, self.crc)
             self.pos += n
         return n
