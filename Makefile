@@ -8,7 +8,7 @@ STAMP := $(VENV)/.installed-stamp
 DURATION ?=
 CONFIG ?= services/aerodisp.toml
 
-.PHONY: run test bench lint venv clean verify-units browser
+.PHONY: run test test-long bench lint venv clean verify-units browser
 
 venv: $(STAMP)
 
@@ -26,8 +26,13 @@ browser:
 	@command -v chromium >/dev/null || (apt-get update -qq && apt-get install -y -qq chromium) \
 		|| echo "make browser: could not install chromium: the ground web view's browser tests will be skipped"
 
+# `make test` stays under 10 minutes on 2 cores; suites marked `slow` (SITL, browsers under load, long
+# scenario runs) run in `make test-long`, which .ci/run runs after it.
 test: $(STAMP) browser
-	$(PY) -m pytest -q -p no:cacheprovider tests
+	$(PY) -m pytest -q -p no:cacheprovider -m "not slow" tests
+
+test-long: $(STAMP) browser
+	$(PY) -m pytest -q -p no:cacheprovider -m slow tests
 
 bench: $(STAMP)
 	$(PY) tests/bench/run.py --out bench.json

@@ -8,14 +8,13 @@ import dataclasses
 import socket
 import time
 
-import numpy as np
-
 from aerodisp.config import MavlinkConfig
 from aerodisp.mavlink import mavlink2
 from aerodisp.mavlink.link import AutopilotLink
 from aerodisp.mavlink.streams import MavParser
 from aerodisp.sim.autopilot import SimAutopilot, SimAutopilotParams
 from aerodisp.timebase import now_ns
+from quatmath import angle_deg  # noqa: F401  (re-exported for the link tests)
 
 # Only the streams a test asks for: quaternion attitude 50 Hz, local position 20 Hz, UTC 1 Hz.
 TEST_STREAMS = {"telemetry_hz": 50.0, "euler_hz": 0.0, "position_hz": 20.0, "global_position_hz": 0.0,
@@ -37,9 +36,6 @@ def wait_until(pred, timeout_s: float, step_s: float = 0.02) -> bool:
     return bool(pred())
 
 
-def angle_deg(q_a, q_b) -> float:
-    d = abs(float(np.dot(q_a, q_b))) / (np.linalg.norm(q_a) * np.linalg.norm(q_b))
-    return float(np.degrees(2 * np.arccos(min(1.0, d))))
 
 
 class Counter:

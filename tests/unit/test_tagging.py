@@ -8,13 +8,11 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from aerodisp.mavlink.tagging import Series, Tagger, euler_to_q, slerp
 from aerodisp.sim.uav import UavParams, UavTrajectory
+from quatmath import angle_deg
 
 T0 = 1_000_000_000_000
 
 
-def angle_deg(q_a, q_b) -> float:
-    d = abs(float(np.dot(q_a, q_b))) / (np.linalg.norm(q_a) * np.linalg.norm(q_b))
-    return float(np.degrees(2 * np.arccos(min(1.0, d))))
 
 
 def fill(tagger: Tagger, traj: UavTrajectory, hz: float, dur_s: float, what=("q", "local")):

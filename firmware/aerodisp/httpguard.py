@@ -1,0 +1,159 @@
+"""What every HTTP server of the product checks before it answers (a leaf: imports nothing of ours
+but the config error).
+
+The servers (the offload server `logs serve`, the ground web view, and any added later) share one
+policy, so it lives here once:
+
+- Bind: loopback unless told otherwise; a bind beyond loopback needs a token file
+  (`require_token_beyond_loopback`).
+- Host: every request's `Host:` header must name this server, or a browser on the operator's
+  machine can be pointed at it through a hostile DNS name (DNS rebinding). Allowed are the loopback
+  names, the address the connection actually arrived on, and names given with the server, each
+  with the bound port (`HostCheck`).
+- Token: `Authorization: Bearer <token>`, compared in constant time (`bearer_ok`); the token
+  comes from a file (`read_token_file`), never from the command line, where `ps` shows it.
+"""
+
+from __future__ import annotations
+
+import hmac
+import ipaddress
+import os
+import secrets
+import stat
+from collections.abc import Iterable
+from pathlib import Path
+
+from aerodisp.config import ConfigError
+
+LOOPBACK_NAMES = frozenset({"localhost", "127.0.0.1", "::1"})
+MIN_TOKEN_CHARS = 16
+MAX_TOKEN_BYTES = 4096
+
+
+def is_loopback(host: str) -> bool:
+    """True for a loopback name or address (127.0.0.0/8, ::1, localhost)."""
+    h = host.strip("[]").lower()
+    if h in LOOPBACK_NAMES:
+        return True
+    try:
+        return ipaddress.ip_address(h).is_loopback
+    except ValueError:
+        return False
+
+
+def new_token() -> str:
+    """A fresh random token (for a page load, or to write into a token file)."""
+    return secrets.token_urlsafe(24)
+
+
+def read_token_file(path: str | Path, what: str = "--token-file") -> str:
+    """The token in `path` (first line, stripped); ConfigError, one line, when it is missing, empty,
+    too short to resist guessing, or readable by other users."""
+    p = Path(path)
+    try:
+        st = p.stat()
+        if not stat.S_ISREG(st.st_mode):
+            raise ConfigError(f"{what} {p}: not a regular file")
+        if st.st_size > MAX_TOKEN_BYTES:
+            raise ConfigError(f"{what} {p}: {st.st_size} bytes, a token file holds one line")
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(f"{what} {p}: file not found") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{what} {p}: not text (UTF-8)") from None
+    except OSError as e:
+        raise ConfigError(f"{what} {p}: cannot read: {e.strerror}") from None
+    if st.st_mode & (stat.S_IRGRP | stat.S_IROTH):
+        raise ConfigError(f"{what} {p}: readable by other users (mode {stat.S_IMODE(st.st_mode):o}); "
+                          f"chmod 600 it")
+    lines = text.splitlines()
+    token = lines[0].strip() if lines else ""
+    if len(token) < MIN_TOKEN_CHARS:
+        raise ConfigError(f"{what} {p}: token of {len(token)} characters, at least {MIN_TOKEN_CHARS} needed")
+    if not token.isprintable() or any(c.isspace() for c in token):
+        raise ConfigError(f"{what} {p}: the token must be one word of printable characters")
+    return token
+
+
+def write_token_file(path: str | Path) -> str:
+    """Write a fresh token to `path`, readable by its owner only; returns it (tests, first setup)."""
+    token = new_token()
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w") as f:
+        f.write(token + "\n")
+    os.chmod(path, 0o600)
+    return token
+
+
+def require_token_beyond_loopback(host: str, token: str | None, server: str) -> None:
+    """ConfigError when `server` would listen beyond loopback without a token."""
+    if token is None and not is_loopback(host):
+        raise ConfigError(f"{server}: binding {host} (beyond loopback) needs --token-file: anyone on that "
+                          f"network could reach it otherwise")
+
+
+def bearer_ok(authorization: str | None, token: str) -> bool:
+    """`Authorization: Bearer <token>`, compared in constant time."""
+    if not authorization:
+        return False
+    scheme, _, value = authorization.strip().partition(" ")
+    if scheme.lower() != "bearer":
+        return False
+    return hmac.compare_digest(value.strip().encode(), token.encode())
+
+
+def split_host(host_header: str) -> tuple[str, int | None] | None:
+    """'name:port' / '[v6]:port' / 'name' -> (lower-case name, port or None); None when malformed."""
+    h = host_header.strip()
+    if not h or len(h) > 255 or any(c.isspace() or ord(c) < 0x21 or c in "/\\@?#" for c in h):
+        return None
+    if h.startswith("["):
+        end = h.find("]")
+        if end < 0:
+            return None
+        name, rest = h[1:end], h[end + 1:]
+        if rest and not rest.startswith(":"):
+            return None
+        port_s = rest[1:] if rest else ""
+    else:
+        name, sep, port_s = h.rpartition(":")
+        if not sep:
+            name, port_s = h, ""
+        elif ":" in name:  # a bare IPv6 address without brackets is not a valid Host
+            return None
+    if not name:
+        return None
+    if port_s:
+        if not port_s.isdigit() or len(port_s) > 5 or not 0 < int(port_s) <= 65535:
+            return None
+        return name.lower(), int(port_s)
+    return name.lower(), None
+
+
+class HostCheck:
+    """The allow-list of `Host:` values for one server bound to (host, port)."""
+
+    def __init__(self, bind_host: str, port: int, names: Iterable[str] = ()) -> None:
+        self.port = port
+        self.names = set(LOOPBACK_NAMES) | {n.strip("[]").lower() for n in names if n}
+        wildcard = bind_host in ("", "0.0.0.0", "::")
+        if not wildcard:
+            self.names.add(bind_host.strip("[]").lower())
+
+    def allows(self, host_header: str | None, local_addr: str | None = None) -> bool:
+        """True when the header names this server: an allowed name, or the very address the
+        connection arrived on (what a client that typed the payload's IP sends), with our port."""
+        if host_header is None:
+            return False
+        parsed = split_host(host_header)
+        if parsed is None:
+            return False
+        name, port = parsed
+        if port is None:
+            port = 80
+        if port != self.port:
+            return False
+        if name in self.names:
+            return True
+        return local_addr is not None and name == local_addr.strip("[]").lower()
