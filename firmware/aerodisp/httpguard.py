@@ -12,6 +12,11 @@ policy, so it lives here once:
   with the bound port (`HostCheck`).
 - Token: `Authorization: Bearer <token>`, compared in constant time (`bearer_ok`); the token
   comes from a file (`read_token_file`), never from the command line, where `ps` shows it.
+- Browsers (for servers with a page that changes state): the request must come from the page's
+  own origin (`same_origin`), carry a token handed out with that page (`PageTokens`), and a JSON
+  body (`media_type`): a foreign page can send none of these without a CORS preflight, which
+  these servers never grant. A browser logs in once with the token and then holds a session
+  cookie, HttpOnly and SameSite=Strict (`Sessions`).
 """
 
 from __future__ import annotations
@@ -21,6 +26,8 @@ import ipaddress
 import os
 import secrets
 import stat
+import threading
+from collections import OrderedDict
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -157,3 +164,99 @@ class HostCheck:
         if name in self.names:
             return True
         return local_addr is not None and name == local_addr.strip("[]").lower()
+
+
+def secret_equal(given: str | None, secret: str) -> bool:
+    """`given` == `secret`, in constant time (a token typed into a login form)."""
+    return given is not None and hmac.compare_digest(given.encode(), secret.encode())
+
+
+def media_type(content_type: str | None) -> str:
+    """'Application/JSON; charset=utf-8' -> 'application/json'; '' when there is none."""
+    return (content_type or "").split(";", 1)[0].strip().lower()
+
+
+def same_origin(origin: str | None, host_header: str | None, scheme: str = "http") -> bool:
+    """True when `Origin` names the very server the `Host` header names (check that one with
+    `HostCheck` first): the request comes from a page this server served. A missing Origin, the
+    opaque "null" (sandboxed frames, file: pages) and any other scheme are not.
+    """
+    if not origin or not host_header:
+        return False
+    prefix = scheme + "://"
+    if not origin.lower().startswith(prefix):
+        return False
+    theirs, ours = split_host(origin[len(prefix):]), split_host(host_header)
+    if theirs is None or ours is None:
+        return False
+    default = 443 if scheme == "https" else 80
+    return (theirs[0], theirs[1] or default) == (ours[0], ours[1] or default)
+
+
+class PageTokens:
+    """A token handed out with each page load and required back on each state-changing request:
+    a random nonce signed with a key this process made at start (so they need no storage, die with
+    the process, and are checked in constant time). A foreign page cannot read ours (same-origin
+    policy), and sending it needs a custom header, which needs a preflight we never grant.
+    """
+
+    def __init__(self) -> None:
+        self._key = secrets.token_bytes(32)
+
+    def _mac(self, nonce: str) -> str:
+        return hmac.new(self._key, nonce.encode(), "sha256").hexdigest()[:32]
+
+    def issue(self) -> str:
+        nonce = secrets.token_urlsafe(12)
+        return f"{nonce}.{self._mac(nonce)}"
+
+    def valid(self, token: str | None) -> bool:
+        if not token or len(token) > 128:
+            return False
+        nonce, sep, mac = token.partition(".")
+        return bool(sep) and hmac.compare_digest(mac.encode(), self._mac(nonce).encode())
+
+
+def cookie_values(cookie_header: str | None, name: str) -> list[str]:
+    """Every value of cookie `name` in a `Cookie:` header (a browser may send one name twice)."""
+    out = []
+    for part in (cookie_header or "").split(";"):
+        k, sep, v = part.strip().partition("=")
+        if sep and k == name:
+            out.append(v.strip().strip('"'))
+    return out
+
+
+class Sessions:
+    """Browser logins: a random id per successful login, held by the browser in an HttpOnly,
+    SameSite=Strict cookie (scripts cannot read it, other sites' requests do not carry it). At
+    most `max_sessions` are kept, the oldest forgotten first (that browser logs in again)."""
+
+    def __init__(self, cookie: str, max_sessions: int = 32) -> None:
+        self.cookie = cookie
+        self.max_sessions = max_sessions
+        self._ids: OrderedDict[str, None] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def new(self) -> str:
+        """A new session's `Set-Cookie` header value."""
+        sid = new_token()
+        with self._lock:
+            self._ids[sid] = None
+            while len(self._ids) > self.max_sessions:
+                self._ids.popitem(last=False)
+        return f"{self.cookie}={sid}; Path=/; HttpOnly; SameSite=Strict"
+
+    def valid(self, cookie_header: str | None) -> bool:
+        given = cookie_values(cookie_header, self.cookie)
+        if not given:
+            return False
+        with self._lock:
+            known = list(self._ids)
+        # every pair compared, in constant time each: the answer's timing says nothing of the ids
+        hits = [hmac.compare_digest(g.encode(), k.encode()) for g in given[:4] for k in known]
+        return any(hits)
+
+    def count(self) -> int:
+        with self._lock:
+            return len(self._ids)
