@@ -1,7 +1,8 @@
 """The operator's browser view, as flown: Downlink + CameraComponent (real Recorder) -> AutopilotLink
 -> simulated autopilot (routing to its GCS link) -> `aerodisp ground --web` in its own process,
 read over HTTP, rendered by Debian's headless Chromium, and driving the camera's recording with
-POST /api/record (COMMAND_LONG up through the autopilot, COMMAND_ACK back)."""
+POST /api/record (COMMAND_LONG up through the autopilot, COMMAND_ACK back) as the page does it:
+its own Origin, the token embedded in the page, a JSON body. tests/hostile/ shows the refusals."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import json
 import math
 import os
 import queue
+import re
 import shutil
 import subprocess
 import sys
@@ -24,6 +26,7 @@ import pytest
 from test_camera_mavsdk import make_recorder
 
 from aerodisp.config import DownlinkConfig, MavlinkConfig
+from aerodisp.mavlink import mavlink2 as mav2
 from aerodisp.mavlink import mavutil
 from aerodisp.mavlink.camera import CameraComponent
 from aerodisp.mavlink.downlink import Downlink
@@ -46,27 +49,33 @@ def _z_mm(i: int) -> float | None:
 
 
 class Rig:
-    """Everything on 127.0.0.1 with ephemeral ports; a feeder thread plays 3 targets at 30 Hz."""
+    """Everything on 127.0.0.1 with ephemeral ports; a feeder thread plays 3 targets at 30 Hz.
+    `commands` counts, by command id, every COMMAND_LONG that reached the payload's link."""
 
-    def __init__(self, log_dir: Path) -> None:
+    def __init__(self, log_dir: Path, web: str = "127.0.0.1:0", extra: tuple[str, ...] = ()) -> None:
         self.log_dir = log_dir
         self.out: queue.Queue[str] = queue.Queue()
         self.ground = subprocess.Popen(
-            [sys.executable, "-m", "aerodisp", "ground", "--connect", "udpin:127.0.0.1:0", "--web", "127.0.0.1:0",
-             "--sse-renew-s", "0.5"],  # short streams: Chromium's virtual time runs only between them
+            [sys.executable, "-m", "aerodisp", "ground", "--connect", "udpin:127.0.0.1:0", "--web", web,
+             "--sse-renew-s", "0.5", *extra],  # short streams: Chromium's virtual time runs only between them
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self.err: list[str] = []  # the ground's stderr so far (read while it runs: no tracebacks, ever)
         threading.Thread(target=self._drain, daemon=True).start()
+        threading.Thread(target=self._drain_err, daemon=True).start()
         first, second = self._line(), self._line()
         assert "udp port" in first, first
-        assert second.startswith("web view at http://127.0.0.1:"), second
+        assert second.startswith("web view at http://"), second
         gcs_port = int(first.rsplit("udp port", 1)[1].strip(" )\n"))
         self.url = second.split(" at ", 1)[1].strip()
+        self.port = int(self.url.rstrip("/").rsplit(":", 1)[1])
+        self.commands: dict[int, int] = {}
         self.link = AutopilotLink(MavlinkConfig(autopilot="udpin:127.0.0.1:0"))
         self.link.start()
         self.ap = SimAutopilot(SimAutopilotParams(companion=f"udpout:127.0.0.1:{self.link.local_port}",
                                                   gcs=f"udpout:127.0.0.1:{gcs_port}", jitter_ms=1.0)).start()
         self.recorder = make_recorder(log_dir)
         self.cam = CameraComponent(self.link.encoder(100), self.recorder)
+        self.link.add_handler(self._count_commands)
         self.link.add_handler(self.cam.handle)
         self.link.add_ticker(self.cam.tick, 10.0)
         self.lock = threading.Lock()
@@ -77,15 +86,27 @@ class Rig:
         self.feeder = threading.Thread(target=self._feed, daemon=True)
         self.feeder.start()
 
+    def _count_commands(self, msg, _t_ns: int) -> None:
+        if msg.get_type() == "COMMAND_LONG":
+            self.commands[int(msg.command)] = self.commands.get(int(msg.command), 0) + 1
+
+    def record_commands(self) -> int:
+        """VIDEO_START/STOP_CAPTURE that arrived at the payload (the camera's input), retries included."""
+        return sum(self.commands.get(c, 0) for c in (mav2.MAV_CMD_VIDEO_START_CAPTURE, mav2.MAV_CMD_VIDEO_STOP_CAPTURE))
+
     def _drain(self) -> None:
         for line in self.ground.stdout:
             self.out.put(line)
+
+    def _drain_err(self) -> None:
+        for line in self.ground.stderr:
+            self.err.append(line)
 
     def _line(self) -> str:
         try:
             return self.out.get(timeout=15)
         except queue.Empty:
-            raise AssertionError(f"ground web view printed nothing; stderr: {self.ground.stderr.read()}") from None
+            raise AssertionError(f"ground web view printed nothing; stderr: {''.join(self.err)}") from None
 
     def _tick(self, t_ns: int) -> None:
         with self.lock:
@@ -126,13 +147,32 @@ class Rig:
                 self.ground.wait()
 
 
-def get_json(url: str, timeout_s: float = 5.0) -> dict:
-    with urllib.request.urlopen(url, timeout=timeout_s) as r:
+def get_json(url: str, timeout_s: float = 5.0, headers: dict | None = None) -> dict:
+    with urllib.request.urlopen(urllib.request.Request(url, headers=headers or {}), timeout=timeout_s) as r:
         return json.loads(r.read())
 
 
-def post(url: str, body: bytes, timeout_s: float = 10.0) -> tuple[int, dict]:
-    req = urllib.request.Request(url, data=body, method="POST", headers={"Content-Type": "application/json"})
+def origin(url: str) -> str:
+    return url.split("/", 3)[0] + "//" + url.split("/", 3)[2]
+
+
+def page_token(url: str, headers: dict | None = None) -> str:
+    """The token the view embeds in its page (what app.js sends back with each POST)."""
+    with urllib.request.urlopen(urllib.request.Request(url, headers=headers or {}), timeout=5) as r:
+        html = r.read().decode()
+    m = re.search(r'<meta name="aerodisp-page-token" content="([^"]+)">', html)
+    assert m and m.group(1) != "__AERODISP_PAGE_TOKEN__", html[:400]
+    return m.group(1)
+
+
+def post(url: str, body: bytes, timeout_s: float = 10.0, headers: dict | None = None,
+         as_page: bool = True) -> tuple[int, dict]:
+    """POST as the page does (its Origin, its token, JSON) unless `as_page` is False; `headers` on top."""
+    h = {"Content-Type": "application/json"}
+    if as_page:
+        h |= {"Origin": origin(url), "X-Aerodisp-Page-Token": page_token(origin(url) + "/", headers)}
+    h |= headers or {}
+    req = urllib.request.Request(url, data=body, method="POST", headers=h)
     try:
         with urllib.request.urlopen(req, timeout=timeout_s) as r:
             return r.status, json.loads(r.read())
@@ -328,10 +368,14 @@ def test_bad_requests_get_400_and_the_server_lives(rig):
     with pytest.raises(urllib.error.HTTPError) as e:
         urllib.request.urlopen(rig.url + "nope", timeout=5)
     assert e.value.code == 404
-    # the server goes on: a raw garbage request, then normal service
+    # the server goes on: a raw garbage request (from the page itself, so it gets as far as the body), then
+    # normal service
     host, port = rig.url.split("//", 1)[1].rstrip("/").split(":")
     c = http.client.HTTPConnection(host, int(port), timeout=5)
     c.putrequest("POST", "/api/record")
+    c.putheader("Origin", origin(rig.url))
+    c.putheader("Content-Type", "application/json")
+    c.putheader("X-Aerodisp-Page-Token", page_token(rig.url))
     c.putheader("Content-Length", "banana")
     c.endheaders()
     assert c.getresponse().status == 400

@@ -3,6 +3,9 @@
 Listens where ground stations listen (udpin:127.0.0.1:14550 by default; any pymavlink connection
 string works, e.g. a radio's serial port), sends a GCS HEARTBEAT once a second (ArduPilot only
 forwards to links that have spoken) and prints each decoded summary, health line and event.
+Everything that came over the air (event texts, target and value names) is printed through
+`visible`: a control character or an ANSI escape from the payload (or anyone else on the radio's
+channel) shows as `\x1b`, it does not recolour, move or rewrite the operator's terminal.
 """
 
 from __future__ import annotations
@@ -23,14 +26,38 @@ def register(sub: Any) -> None:
                    help="pymavlink connection to listen on (default udpin:127.0.0.1:14550)")
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
     p.add_argument("--system", type=int, default=255, help="this ground station's MAVLink system id")
-    p.add_argument("--web", metavar="HOST:PORT", default=None,
-                   help="also serve the live view to a browser here (e.g. 127.0.0.1:8080; port 0 = any free "
-                        "port; bind 0.0.0.0 only on a trusted network: anyone reaching it can start recordings)")
+    p.add_argument("--web", metavar="[HOST:]PORT", default=None,
+                   help="also serve the live view to a browser: PORT alone listens on 127.0.0.1 (port 0 = any "
+                        "free port); HOST:PORT beyond loopback (e.g. 0.0.0.0:8080) needs --token-file")
+    p.add_argument("--token-file", default=None,
+                   help="with --web: a file whose first line is the token every request must carry "
+                        "(Authorization: Bearer, or a browser's login at /login); mode 600")
+    p.add_argument("--web-name", action="append", default=[], metavar="NAME",
+                   help="with --web: a host name this view is reached by (e.g. ground.local), accepted in the "
+                        "Host header besides the loopback names and the address bound; repeatable")
     p.add_argument("--quiet", action="store_true", help="with --web: print only the URL, not every summary")
     p.add_argument("--sse-renew-s", type=float, default=15.0,
                    help="with --web: end each live event stream after this many seconds (the page reconnects "
                         "and loses nothing)")
     p.set_defaults(func=run)
+
+
+def visible(text: str) -> str:
+    """`text` as it may go to a terminal: backslashes doubled and every non-printable character
+    (controls, ESC, DEL, C1, bidi overrides, line separators) as \\xNN / \\uNNNN, so what is shown
+    is what was sent, unambiguously, and nothing in it acts on the terminal."""
+    if text.isprintable() and "\\" not in text:
+        return text
+    out = []
+    for c in text:
+        if c == "\\":
+            out.append("\\\\")
+        elif c.isprintable():
+            out.append(c)
+        else:
+            o = ord(c)
+            out.append(f"\\x{o:02x}" if o < 0x100 else f"\\u{o:04x}" if o < 0x10000 else f"\\U{o:08x}")
+    return "".join(out)
 
 
 def _fmt(v: float | None, width: int = 7, prec: int = 2) -> str:
@@ -49,7 +76,7 @@ def format_summary(s: Summary) -> str:
     lines.append(f"{'target':<12} {'lock':<9} {'x mm':>7} {'y mm':>7} {'z mm':>7} | {'rms x':>7} {'rms y':>7} "
                  f"{'rms z':>7} | {'f x Hz':>7} {'f y Hz':>7} {'f z Hz':>7}")
     for t in s.targets:
-        lines.append(f"{t.name:<12} {t.lock:<9} " + " ".join(_fmt(v) for v in t.latest_mm) + " | "
+        lines.append(f"{visible(t.name):<12} {t.lock:<9} " + " ".join(_fmt(v) for v in t.latest_mm) + " | "
                      + " ".join(_fmt(v) for v in t.rms_mm) + " | " + " ".join(_fmt(v) for v in t.dominant_hz))
     return "\n".join(lines)
 
@@ -61,9 +88,9 @@ def format_item(item: Any) -> str:
         return format_summary(item)
     if isinstance(item, Event):
         sev = SEVERITY_NAMES[item.severity] if 0 <= item.severity < len(SEVERITY_NAMES) else str(item.severity)
-        return f"[{sev}] {item.source}: {item.text}"
+        return f"[{sev}] {visible(item.source)}: {visible(item.text)}"
     if isinstance(item, NamedValue):
-        return f"value {item.source} {item.name} = {item.value:.3f}"
+        return f"value {visible(item.source)} {visible(item.name)} = {item.value:.3f}"
     if isinstance(item, CameraSeen):
         return f"camera found: system {item.system_id} component {item.component_id}"
     return repr(item)
@@ -109,8 +136,14 @@ def listen(connect: str, duration_s: float | None, out: TextIO, system_id: int =
 
 
 def run(args: argparse.Namespace) -> int:
+    # a name the terminal's encoding cannot show comes out as \\xNN, never as a crash of the view
+    sys.stdout.reconfigure(errors="backslashreplace")
+    if args.web is None and (args.token_file is not None or args.web_name):
+        print("aerodisp ground: --token-file and --web-name go with --web", file=sys.stderr)
+        return 2
     if args.web is not None:
         from aerodisp.ground.web import serve
 
-        return serve(args.connect, args.web, args.duration, sys.stdout, args.system, args.quiet, args.sse_renew_s)
+        return serve(args.connect, args.web, args.duration, sys.stdout, args.system, args.quiet, args.sse_renew_s,
+                     args.token_file, args.web_name)
     return listen(args.connect, args.duration, sys.stdout, args.system)

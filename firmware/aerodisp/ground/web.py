@@ -1,4 +1,4 @@
-"""`aerodisp ground --web HOST:PORT`: the operator's live view in a browser.
+"""`aerodisp ground --web [HOST:]PORT`: the operator's live view in a browser.
 
 One MAVLink receiver (the main thread: GCS HEARTBEAT at 1 Hz, `GroundDecoder` for everything the
 payload sends) feeds a `GroundState`; a stdlib ThreadingHTTPServer serves
@@ -8,8 +8,14 @@ payload sends) feeds a `GroundState`; a stdlib ThreadingHTTPServer serves
 - `/api/events` Server-Sent Events: each decoded item as it arrives (bounded queue per client; a
   client that cannot keep up or vanished is dropped, never waited for),
 - `POST /api/record` {"action": "start"|"stop"}: MAV_CMD_VIDEO_START/STOP_CAPTURE to the payload's
-  camera component, answered with the COMMAND_ACK result (or TIMEOUT) as JSON.
-Nothing a client sends can stop the receiver: bad requests get a 400 with a one-line error.
+  camera component, answered with the COMMAND_ACK result (or TIMEOUT) as JSON,
+- `/login` (only with --token-file): the browser trades the token for a session cookie.
+Who may ask what (`WebGuard`, on httpguard's policy): every request must name this server in its
+Host header (DNS rebinding); with a token file, every route but /login needs the bearer token or a
+session cookie; POST /api/record also needs the page's own Origin, the token embedded in the page
+it was sent from, and a JSON body: a page from anywhere else, opened in the operator's browser,
+can start nothing. Refusals get a one-line JSON error and are counted in /api/state. Nothing a
+client sends (or a client hanging up) can stop the receiver or print a traceback.
 """
 
 from __future__ import annotations
@@ -21,12 +27,26 @@ import sys
 import threading
 import time
 from collections import Counter, deque
+from collections.abc import Iterable
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from importlib import resources
 from typing import Any, TextIO
 from urllib.parse import parse_qs, urlsplit
 
+from aerodisp.config import ConfigError
+from aerodisp.ground.cli import visible
 from aerodisp.ground.decode import CameraSeen, GroundDecoder, NamedValue
+from aerodisp.httpguard import (
+    HostCheck,
+    PageTokens,
+    Sessions,
+    bearer_ok,
+    media_type,
+    read_token_file,
+    require_token_beyond_loopback,
+    same_origin,
+    secret_equal,
+)
 from aerodisp.mavlink import mavlink2 as mav2
 from aerodisp.messages import Event, Summary, to_dict
 from aerodisp.timebase import NS_PER_S, now_ns
@@ -46,7 +66,21 @@ COMMAND_TRIES = 3
 COMMAND_TRY_S = 1.5
 STATIC = {"/": ("index.html", "text/html; charset=utf-8"),
           "/app.js": ("app.js", "text/javascript; charset=utf-8"),
-          "/app.css": ("app.css", "text/css; charset=utf-8")}
+          "/app.css": ("app.css", "text/css; charset=utf-8"),
+          "/login": ("login.html", "text/html; charset=utf-8")}
+DEFAULT_BIND = "127.0.0.1"
+PAGE_TOKEN_SLOT = b"__AERODISP_PAGE_TOKEN__"  # in index.html: replaced by a fresh token per page load
+PAGE_TOKEN_HEADER = "X-Aerodisp-Page-Token"
+SESSION_COOKIE = "aerodisp_ground_session"
+HANDLER_TIMEOUT_S = 30.0  # a client that stops mid-request (or stops reading) is let go after this
+# On every response: no sniffing, no framing by other pages (clickjacking of the record buttons),
+# no script or style but our own files, forms post only to us, no referrer to anyone else. (Not
+# "no-referrer": under it Chromium sends our own form's POST with `Origin: null`, refused.)
+SECURITY_HEADERS = (("X-Content-Type-Options", "nosniff"), ("X-Frame-Options", "DENY"),
+                    ("Referrer-Policy", "same-origin"),
+                    ("Content-Security-Policy", "default-src 'none'; script-src 'self'; style-src 'self'; "
+                     "connect-src 'self'; img-src 'self'; base-uri 'none'; form-action 'self'; "
+                     "frame-ancestors 'none'"))
 RECORD_COMMANDS = {"start": mav2.MAV_CMD_VIDEO_START_CAPTURE, "stop": mav2.MAV_CMD_VIDEO_STOP_CAPTURE}
 # Every MAV_RESULT this dialect knows, by code (IN_PROGRESS, COMMAND_INT_ONLY, ... as well).
 RESULT_NAMES = {getattr(mav2, n): n.removeprefix("MAV_RESULT_") for n in dir(mav2)
@@ -54,10 +88,13 @@ RESULT_NAMES = {getattr(mav2, n): n.removeprefix("MAV_RESULT_") for n in dir(mav
 
 
 def parse_host_port(text: str) -> tuple[str, int]:
-    """'HOST:PORT' (PORT 0 = any free port); ValueError with a one-line reason otherwise."""
+    """'HOST:PORT', or 'PORT' alone for loopback (PORT 0 = any free port); ValueError with a
+    one-line reason otherwise."""
     host, sep, port = text.rpartition(":")
-    if not sep or not host or not port.isdigit() or int(port) > 65535:
-        raise ValueError(f"--web {text!r}: expected HOST:PORT, e.g. 127.0.0.1:8080")
+    if not sep:
+        host = DEFAULT_BIND
+    if not host or not port.isdigit() or int(port) > 65535:
+        raise ValueError(f"--web {text!r}: expected HOST:PORT or PORT, e.g. 127.0.0.1:8080 or 8080")
     return host.strip("[]"), int(port)
 
 
@@ -270,6 +307,11 @@ class EventHub:
 
 
 # ---------------------------------------------------------------------------------------------- commands
+def _command_name(command: int) -> str:
+    entry = mav2.enums["MAV_CMD"].get(command)
+    return entry.name.removeprefix("MAV_CMD_") if entry is not None else str(command)
+
+
 class CommandClient:
     """COMMAND_LONG out, the matching COMMAND_ACK back (from the reader thread), with retries as
     ground stations do (the camera's start/stop are idempotent, so a retry after a lost ACK is safe)."""
@@ -281,6 +323,7 @@ class CommandClient:
         self._waiting: tuple[int, int, int] | None = None  # (command, system, component)
         self._result: int | None = None
         self._one_at_a_time = threading.Lock()
+        self.sent: Counter[int] = Counter()  # COMMAND_LONGs sent, by command (retries too)
 
     def on_message(self, msg: Any) -> None:
         if msg.get_type() != "COMMAND_ACK":
@@ -294,6 +337,12 @@ class CommandClient:
         p = list(params) + [0.0] * (7 - len(params))
         with self.send_lock:
             self.conn.mav.command_long_send(system, component, command, confirmation, *p)
+            self.sent[command] += 1
+
+    def sent_by_name(self) -> dict[str, int]:
+        with self.send_lock:
+            return {_command_name(c): n for c, n in self.sent.items()}
+
 
     def command(self, system: int, component: int, command: int, params: tuple[float, ...],
                 tries: int = COMMAND_TRIES, try_s: float = COMMAND_TRY_S) -> dict[str, Any]:
@@ -327,36 +376,172 @@ class _BadRequest(ValueError):
     pass
 
 
+class _Refused(Exception):
+    """A request this view will not serve: (HTTP status, counter name, one-line reason)."""
+
+    def __init__(self, status: int, reason: str, text: str) -> None:
+        super().__init__(text)
+        self.status, self.reason, self.text = status, reason, text
+
+
+class WebGuard:
+    """Who may ask the view what (httpguard's policy), and the count of whom it refused."""
+
+    def __init__(self, token: str | None = None, names: Iterable[str] = (), log: TextIO | None = None) -> None:
+        self.token = token  # from --token-file: every route but /login then needs it (or a session)
+        self.names = tuple(names)
+        self.hosts: HostCheck | None = None  # once bound: port 0 has become a real port
+        self.pages = PageTokens()
+        self.sessions = Sessions(SESSION_COOKIE)
+        self.log = log
+        self._lock = threading.Lock()
+        self.refused: Counter[str] = Counter()
+        self.clients_gone = 0
+        self._told: set[str] = set()
+
+    def bind(self, host: str, port: int) -> None:
+        self.hosts = HostCheck(host, port, self.names)
+
+    def refuse(self, reason: str, what: str) -> None:
+        with self._lock:
+            self.refused[reason] += 1
+            first = reason not in self._told
+            self._told.add(reason)
+        if first and self.log is not None:  # the operator hears of each kind once; the rest are counted
+            print(f"aerodisp ground: refused {visible(what)} (refusals are counted in /api/state)",
+                  file=self.log, flush=True)
+
+    def client_gone(self) -> None:
+        with self._lock:
+            self.clients_gone += 1
+
+    def counts(self) -> dict[str, Any]:
+        with self._lock:
+            return {"refused": dict(self.refused), "refused_total": sum(self.refused.values()),
+                    "clients_gone": self.clients_gone, "authentication": "token" if self.token else "none",
+                    "sessions": self.sessions.count()}
+
+
 def _static_files() -> dict[str, bytes]:
     root = resources.files("aerodisp.ground") / "static"
-    return {path: (root / name).read_bytes() for path, (name, _ctype) in STATIC.items()}
+    files = {path: (root / name).read_bytes() for path, (name, _ctype) in STATIC.items()}
+    if files["/"].count(PAGE_TOKEN_SLOT) != 1:
+        raise RuntimeError("ground/static/index.html: no place for the page token")
+    return files
 
 
 class _Handler(BaseHTTPRequestHandler):
     server_version = "aerodisp-ground"
+    timeout = HANDLER_TIMEOUT_S
     view: WebView  # set on the subclass made per server
+    _bearer = False  # this request carried the right Authorization: Bearer
 
     def log_message(self, format: str, *args: Any) -> None:  # noqa: A002 (the base class's name)
         pass  # the terminal shows the payload's stream, not every GET
 
-    def _send(self, status: int, body: bytes, ctype: str) -> None:
+    def _send(self, status: int, body: bytes, ctype: str, headers: Iterable[tuple[str, str]] = ()) -> None:
+        if self.request_version == "HTTP/0.9":  # what http.server assumes of a garbled request line; an
+            self.request_version = "HTTP/1.0"  # answer without status and headers would reach nobody
         self.send_response(status)
         self.send_header("Content-Type", ctype)
         self.send_header("Content-Length", str(len(body)))
         self.send_header("Cache-Control", "no-store")
+        for k, v in (*SECURITY_HEADERS, *headers):
+            self.send_header(k, v)
+        if self.close_connection:
+            self.send_header("Connection", "close")
         self.end_headers()
         self.wfile.write(body)
 
-    def _json(self, status: int, obj: Any) -> None:
-        self._send(status, json.dumps(obj, allow_nan=False).encode(), "application/json")
+    def _json(self, status: int, obj: Any, headers: Iterable[tuple[str, str]] = ()) -> None:
+        self._send(status, json.dumps(obj, allow_nan=False).encode(), "application/json", headers)
 
-    def _error(self, status: int, text: str) -> None:
-        self._json(status, {"error": text})
+    def _error(self, status: int, text: str, headers: Iterable[tuple[str, str]] = ()) -> None:
+        self._json(status, {"error": text}, headers)
 
-    def do_GET(self) -> None:  # noqa: N802 (http.server's naming)
-        path = self.path.split("?", 1)[0]
+    def _try_error(self, status: int, text: str) -> None:
         try:
-            if path in STATIC:
+            self._error(status, text)
+        except OSError:
+            pass
+
+    def _refused(self, r: _Refused) -> None:
+        self.close_connection = True  # an unread body must not be taken for the next request
+        self.view.guard.refuse(r.reason, f"{self.command} {self._path()} from {self.client_address[0]}: {r.text}")
+        extra = (("WWW-Authenticate", 'Bearer realm="aerodisp ground"'),) if r.status == 401 else ()
+        self._error(r.status, r.text, extra)
+
+    def send_error(self, code: int, message: str | None = None, explain: str | None = None) -> None:
+        """What http.server refuses itself (a malformed request line or header, an unknown method):
+        one line of JSON like every other refusal, not its HTML page."""
+        reason = "method" if code == 501 else "malformed"
+        text = f"{code} {message or self.responses.get(code, ('',))[0]}"
+        self.close_connection = True
+        self.view.guard.refuse(reason, f"a request from {self.client_address[0]}: {text}")
+        try:
+            self._error(code, text)
+        except OSError:
+            self.view.guard.client_gone()
+
+    def _path(self) -> str:
+        return (self.path or "").split("?", 1)[0]
+
+    # --------------------------------------------------------------- who is asking
+    def _check_host(self) -> str:
+        hosts = self.headers.get_all("Host") or []
+        what = f"{self.command} {self._path()}"
+        if len(hosts) != 1:
+            raise _Refused(400, "host", f"{what}: {len(hosts)} Host headers, expected one")
+        guard = self.view.guard
+        if guard.hosts is None or not guard.hosts.allows(hosts[0], self.connection.getsockname()[0]):
+            raise _Refused(403, "host", f"{what}: Host {hosts[0]!r} is not this server")
+        return hosts[0]
+
+    def _admit(self) -> str:
+        """Host, then (with a token file) authentication; returns the Host header."""
+        host = self._check_host()
+        token = self.view.guard.token
+        if token is None or self._path() == "/login":
+            return host
+        self._bearer = bearer_ok(self.headers.get("Authorization"), token)
+        if not self._bearer and not self.view.guard.sessions.valid(self.headers.get("Cookie")):
+            raise _Refused(401, "auth", f"{self.command} {self._path()}: not logged in: log in at /login "
+                                        f"(browser) or send Authorization: Bearer <token>")
+        return host
+
+    def _check_origin(self, host: str, required: bool) -> None:
+        origin = self.headers.get("Origin")
+        what = f"{self.command} {self._path()}"
+        if origin is None:
+            if required:
+                raise _Refused(403, "origin", f"{what}: no Origin: only this view's page (or a script with "
+                                              f"Authorization: Bearer) may change state")
+        elif not same_origin(origin, host):
+            raise _Refused(403, "origin", f"{what}: Origin {origin!r} is not this view's page")
+
+    def _check_state_change(self, host: str) -> None:
+        """The page's own origin, JSON, and the token of the page load; a bearer script is exempt
+        from the page token (a browser never attaches that header by itself)."""
+        self._check_origin(host, required=not self._bearer)
+        ctype = self.headers.get("Content-Type")
+        if media_type(ctype) != "application/json":
+            raise _Refused(415, "content_type", f"POST {self._path()}: Content-Type {ctype!r}, "
+                                                f"expected application/json")
+        if not self._bearer and not self.view.guard.pages.valid(self.headers.get(PAGE_TOKEN_HEADER)):
+            raise _Refused(403, "page_token", f"POST {self._path()}: missing or wrong {PAGE_TOKEN_HEADER}: "
+                                              f"reload the page")
+
+    # --------------------------------------------------------------- methods
+    def do_GET(self) -> None:  # noqa: N802 (http.server's naming)
+        path = self._path()
+        try:
+            self._admit()
+            if path == "/":
+                page = self.view.static["/"].replace(PAGE_TOKEN_SLOT, self.view.guard.pages.issue().encode())
+                self._send(200, page, STATIC["/"][1])
+            elif path == "/login" and self.view.guard.token is None:
+                self._error(404, "no login here: this view is open to loopback only (no --token-file)")
+            elif path in STATIC:
                 self._send(200, self.view.static[path], STATIC[path][1])
             elif path == "/api/state":
                 self._json(200, self.view.snapshot())
@@ -366,46 +551,75 @@ class _Handler(BaseHTTPRequestHandler):
                 self._send(204, b"", "image/x-icon")
             else:
                 self._error(404, f"no such page {path!r}: try /, /api/state, /api/events, POST /api/record")
-        except (BrokenPipeError, ConnectionResetError):
-            pass
+        except _Refused as r:
+            self._answer_refusal(r)
+        except OSError:
+            self.view.guard.client_gone()
         except Exception as e:  # one bad request must never take the view down
             self._try_error(500, f"GET {path}: {type(e).__name__}: {e}")
 
     def do_POST(self) -> None:  # noqa: N802
-        path = self.path.split("?", 1)[0]
+        path = self._path()
         try:
+            host = self._admit()
+            if path == "/login":
+                self._login(host)
+                return
             if path != "/api/record":
                 self._error(404, f"no such endpoint POST {path!r}: only POST /api/record")
                 return
+            self._check_state_change(host)
             action = self._action()
             result = self.view.record(action)
             status = {"NO_CAMERA": 503, "TIMEOUT": 504, "SEND_FAILED": 502}.get(result["result"], 200)
             self._json(status, result)
+        except _Refused as r:
+            self._answer_refusal(r)
         except _BadRequest as e:
-            self._error(400, str(e))
-        except (BrokenPipeError, ConnectionResetError):
-            pass
+            self.close_connection = True
+            self._try_error(400, str(e))
+        except OSError:
+            self.view.guard.client_gone()
         except Exception as e:
             self._try_error(500, f"POST {path}: {type(e).__name__}: {e}")
 
-    def _try_error(self, status: int, text: str) -> None:
+    def do_OPTIONS(self) -> None:  # noqa: N802
+        """A CORS preflight: never granted (no Access-Control-Allow-* ever), so a foreign page's
+        fetch with JSON or a custom header is never sent."""
         try:
-            self._error(status, text)
-        except OSError:
-            pass
+            self._check_host()
+            raise _Refused(403, "preflight", f"OPTIONS {self._path()}: cross-origin requests are not served")
+        except _Refused as r:
+            self._answer_refusal(r)
 
-    def _action(self) -> str:
+    def _answer_refusal(self, r: _Refused) -> None:
+        try:
+            self._refused(r)
+        except OSError:
+            self.view.guard.client_gone()
+
+    # --------------------------------------------------------------- bodies
+    def _body(self) -> bytes:
+        what = f"POST {self._path()}"
         try:
             n = int(self.headers.get("Content-Length", ""))
         except ValueError:
-            raise _BadRequest("POST /api/record: missing or bad Content-Length") from None
+            raise _BadRequest(f"{what}: missing or bad Content-Length") from None
         if not 0 < n <= MAX_BODY_BYTES:
-            raise _BadRequest(f"POST /api/record: body of {n} bytes, expected 1..{MAX_BODY_BYTES}")
+            raise _BadRequest(f"{what}: body of {n} bytes, expected 1..{MAX_BODY_BYTES}")
         raw = self.rfile.read(n)
+        if len(raw) != n:
+            raise _BadRequest(f"{what}: body ended after {len(raw)} of {n} bytes")
+        return raw
+
+    def _json_body(self) -> Any:
         try:
-            body = json.loads(raw)
+            return json.loads(self._body())
         except (json.JSONDecodeError, UnicodeDecodeError) as e:
-            raise _BadRequest(f"POST /api/record: bad JSON body: {e}") from None
+            raise _BadRequest(f"POST {self._path()}: bad JSON body: {e}") from None
+
+    def _action(self) -> str:
+        body = self._json_body()
         if not isinstance(body, dict) or "action" not in body:
             raise _BadRequest('POST /api/record: expected a JSON object {"action": "start"|"stop"}')
         action = body["action"]
@@ -413,6 +627,30 @@ class _Handler(BaseHTTPRequestHandler):
             raise _BadRequest(f"POST /api/record: unknown action {action!r}, expected 'start' or 'stop'")
         return action
 
+    def _login(self, host: str) -> None:
+        """The browser's login: the token (form field or JSON `token`) for a session cookie."""
+        guard = self.view.guard
+        if guard.token is None:
+            self._error(404, "no login here: this view is open to loopback only (no --token-file)")
+            return
+        self._check_origin(host, required=False)  # a browser always sends it; a script need not
+        ctype = media_type(self.headers.get("Content-Type"))
+        if ctype == "application/x-www-form-urlencoded":
+            try:
+                given = parse_qs(self._body().decode("utf-8"), strict_parsing=False).get("token", [None])[0]
+            except UnicodeDecodeError:
+                raise _BadRequest("POST /login: form body is not UTF-8") from None
+        elif ctype == "application/json":
+            body = self._json_body()
+            given = body.get("token") if isinstance(body, dict) else None
+            given = given if isinstance(given, str) else None
+        else:
+            raise _Refused(415, "content_type", f"POST /login: Content-Type {ctype!r}, expected a form or JSON")
+        if not secret_equal(given, guard.token):
+            raise _Refused(401, "login", "POST /login: wrong token")
+        self._send(303, b"", "text/plain", (("Location", "/"), ("Set-Cookie", guard.sessions.new())))
+
+    # --------------------------------------------------------------- SSE
     def _after_id(self) -> int | None:
         """Where the client is: EventSource's Last-Event-ID on a reconnect, else ?after=ID (the
         `event_id` of the /api/state snapshot the page loaded first)."""
@@ -436,6 +674,8 @@ class _Handler(BaseHTTPRequestHandler):
             self.send_response(200)
             self.send_header("Content-Type", "text/event-stream")
             self.send_header("Cache-Control", "no-store")
+            for k, v in SECURITY_HEADERS:
+                self.send_header(k, v)
             self.end_headers()
             self.wfile.write(f"retry: {SSE_RETRY_MS}\n\n".encode())
             self.wfile.flush()
@@ -449,9 +689,26 @@ class _Handler(BaseHTTPRequestHandler):
                 self.wfile.write(frame)
                 self.wfile.flush()
         except OSError:
-            pass  # the browser went away
+            self.view.guard.client_gone()  # the browser went away
         finally:
             hub.unsubscribe(client)
+
+
+class _Server(ThreadingHTTPServer):
+    daemon_threads = True
+    view: WebView
+
+    def handle_error(self, request: Any, client_address: Any) -> None:
+        """What escaped a handler (the base class prints a traceback): a client that hung up
+        (reset, broken pipe, timeout) is counted; anything else is a bug of ours, told in one line."""
+        exc = sys.exc_info()[1]
+        if isinstance(exc, OSError):
+            self.view.guard.client_gone()
+            return
+        key = f"HTTP: {type(exc).__name__}: {exc}"
+        self.view.count_error(key)
+        print(f"aerodisp ground: web request from {client_address[0]} failed: {visible(key)}", file=sys.stderr,
+              flush=True)
 
 
 # ---------------------------------------------------------------------------------------------- the view
@@ -459,8 +716,9 @@ class WebView:
     """Receiver + state + HTTP server around one open pymavlink connection."""
 
     def __init__(self, conn: Any, out: TextIO | None = None, history_s: float = HISTORY_S,
-                 sse_renew_s: float = SSE_RENEW_S) -> None:
+                 sse_renew_s: float = SSE_RENEW_S, guard: WebGuard | None = None) -> None:
         self.conn = conn
+        self.guard = guard or WebGuard()
         self.sse_renew_s = sse_renew_s
         self.out = out
         self.state = GroundState(history_s)
@@ -474,23 +732,32 @@ class WebView:
         self._http_thread: threading.Thread | None = None
         self._stop = threading.Event()
         self.errors: Counter[str] = Counter()  # messages the view failed on (never expected)
+        self._errors_lock = threading.Lock()
 
     # --------------------------------------------------------------- HTTP side
     def start_http(self, host: str, port: int) -> str:
         handler = type("Handler", (_Handler,), {"view": self})
-        self.httpd = ThreadingHTTPServer((host, port), handler)
-        self.httpd.daemon_threads = True
+        server = type("Server", (_Server,), {"view": self})
+        self.httpd = server((host, port), handler)
+        h, p = self.httpd.server_address[:2]
+        self.guard.bind(host, p)
         self._http_thread = threading.Thread(target=self.httpd.serve_forever, kwargs={"poll_interval": 0.2},
                                              name="ground-web", daemon=True)
         self._http_thread.start()
-        h, p = self.httpd.server_address[:2]
         return f"http://{h}:{p}/"
 
+    def count_error(self, key: str) -> None:
+        with self._errors_lock:
+            self.errors[key] += 1
+
     def snapshot(self) -> dict[str, Any]:
+        with self._errors_lock:
+            errors = dict(self.errors)
         with self._pub_lock:
             extra = {"event_id": self.hub.last_id, "sse_clients": self.hub.count(), "sse_dropped": self.hub.dropped,
-                     "decode_errors": dict(self.decoder.errors), "view_errors": dict(self.errors),
-                     "summaries": self.decoder.summaries}
+                     "decode_errors": dict(self.decoder.errors), "view_errors": errors,
+                     "summaries": self.decoder.summaries, "commands_sent": self.commands.sent_by_name(),
+                     "http": self.guard.counts()}
             return self.state.snapshot(now_ns(), extra)
 
     def record(self, action: str) -> dict[str, Any]:
@@ -558,7 +825,7 @@ class WebView:
             try:
                 items = self.handle(msg, now_ns())
             except Exception as e:  # a message we mishandle must not end the operator's view
-                self.errors[f"{msg.get_type()}: {type(e).__name__}: {e}"] += 1
+                self.count_error(f"{msg.get_type()}: {type(e).__name__}: {e}")
                 continue
             for item in items:
                 if self.out is not None:
@@ -575,13 +842,16 @@ class WebView:
 
 
 def serve(connect: str, web: str, duration_s: float | None, out: TextIO, system_id: int = 255,
-          quiet: bool = False, sse_renew_s: float = SSE_RENEW_S) -> int:
+          quiet: bool = False, sse_renew_s: float = SSE_RENEW_S, token_file: str | None = None,
+          names: Iterable[str] = ()) -> int:
     """The `aerodisp ground --web` entry: prints the bound URL, then (unless quiet) what it decodes."""
     from aerodisp.mavlink import mavutil
 
     try:
         host, port = parse_host_port(web)
-    except ValueError as e:
+        token = None if token_file is None else read_token_file(token_file)
+        require_token_beyond_loopback(host, token, f"--web {web}")
+    except (ValueError, ConfigError) as e:
         print(f"aerodisp ground: {e}", file=sys.stderr)
         return 2
     if not sse_renew_s > 0:
@@ -592,7 +862,8 @@ def serve(connect: str, web: str, duration_s: float | None, out: TextIO, system_
     except Exception as e:  # pymavlink raises whatever the OS or its URL parser raises
         print(f"aerodisp ground: cannot open {connect!r}: {e}", file=sys.stderr)
         return 2
-    view = WebView(conn, None if quiet else out, sse_renew_s=sse_renew_s)
+    view = WebView(conn, None if quiet else out, sse_renew_s=sse_renew_s,
+                   guard=WebGuard(token, names, log=sys.stderr))
     try:
         try:
             url = view.start_http(host, port)
@@ -603,6 +874,9 @@ def serve(connect: str, web: str, duration_s: float | None, out: TextIO, system_
         if hasattr(sock, "getsockname"):
             print(f"listening on {connect} (udp port {sock.getsockname()[1]})", file=out, flush=True)
         print(f"web view at {url}", file=out, flush=True)
+        if token is not None:
+            print(f"log in at {url}login with the token in {token_file} (scripts: Authorization: Bearer)",
+                  file=out, flush=True)
         try:
             view.run(duration_s)
         except KeyboardInterrupt:

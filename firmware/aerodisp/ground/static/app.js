@@ -1,6 +1,8 @@
 // aerodisp ground: live view. State from /api/state once (and after each reconnect), then every
 // decoded item pushed over /api/events (SSE). Plots are drawn by hand on canvases: no libraries,
 // the field laptop is offline.
+// Everything that came over the air (event texts, target names, values) goes into the page as
+// text (textContent), never parsed as markup.
 "use strict";
 
 const SEV = ["EMERG", "ALERT", "CRIT", "ERROR", "WARN", "NOTICE", "INFO", "DEBUG"];
@@ -9,6 +11,8 @@ const AXES = ["x", "y", "z"];
 const AXIS_COLOUR = ["#4aa3ff", "#f5a524", "#c678dd"];
 const MAX_EVENTS = 200;
 const RADIO_STALE_S = 3;
+// handed out with this page load; POST /api/record is refused without it (a foreign page has none)
+const PAGE_TOKEN = (document.querySelector('meta[name="aerodisp-page-token"]') || {}).content || "";
 
 const view = {
   history: {},         // name -> [[t_s, x, y, z], ...] on the ground's clock
@@ -183,12 +187,18 @@ function addEvent(ev) {
   const li = document.createElement("li");
   const sev = SEV[ev.severity] || String(ev.severity);
   li.className = "sev-" + ev.severity;
-  li.innerHTML = '<span class="t"></span><span class="sev"></span><span class="src dim"></span> <span class="txt"></span>';
+  const span = (cls, text) => {
+    const e = document.createElement("span");
+    e.className = cls;
+    e.textContent = text;
+    li.appendChild(e);
+  };
   // the ground's local time of day when it arrived
-  li.querySelector(".t").textContent = new Date(Date.now() - (nowS() - ev.t_s) * 1000).toTimeString().slice(0, 8);
-  li.querySelector(".sev").textContent = sev;
-  li.querySelector(".src").textContent = ev.source;
-  li.querySelector(".txt").textContent = ev.text;
+  span("t", new Date(Date.now() - (nowS() - ev.t_s) * 1000).toTimeString().slice(0, 8));
+  span("sev", sev);
+  span("src dim", ev.source);
+  li.appendChild(document.createTextNode(" "));
+  span("txt", ev.text);
   const ol = $("events");
   ol.insertBefore(li, ol.firstChild);
   while (ol.children.length > MAX_EVENTS) ol.removeChild(ol.lastChild);
@@ -227,8 +237,16 @@ function applyState(st) {
   drawPlots();
 }
 
+// an answer that is not 2xx (e.g. 401: the login was forgotten) as an Error with the server's reason
+function jsonOrThrow(r) {
+  return r.json().catch(() => ({ error: r.status + " " + r.statusText })).then((body) => {
+    if (!r.ok && body.result === undefined) throw new Error(body.error || String(r.status));
+    return body;
+  });
+}
+
 function loadState() {
-  return fetch("/api/state", { cache: "no-store" }).then((r) => r.json())
+  return fetch("/api/state", { cache: "no-store" }).then(jsonOrThrow)
     .then((st) => { applyState(st); return st.event_id; })
     .catch((e) => { setText("conn", "no server: " + e.message, "pill red"); return null; });
 }
@@ -261,9 +279,10 @@ function record(action) {
   const buttons = [$("btn-start"), $("btn-stop")];
   buttons.forEach((b) => (b.disabled = true));
   setText("record-result", action + ": waiting for the camera\u2026", "dim");
-  fetch("/api/record", { method: "POST", headers: { "Content-Type": "application/json" },
+  fetch("/api/record", { method: "POST",
+    headers: { "Content-Type": "application/json", "X-Aerodisp-Page-Token": PAGE_TOKEN },
     body: JSON.stringify({ action }) })
-    .then((r) => r.json())
+    .then(jsonOrThrow)
     .then(showRecordResult)
     .catch((e) => setText("record-result", action + ": " + e.message, "res bad"))
     .finally(() => buttons.forEach((b) => (b.disabled = false)));
