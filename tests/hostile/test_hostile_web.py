@@ -93,6 +93,15 @@ def test_foreign_host_is_refused_on_every_route(rig):
         assert request(port, "GET", "/", host=host).status == 200
 
 
+def test_names_given_with_web_name_are_allowed_and_only_those():
+    with Ground("--web-name", "ground.local", "--web-name", "Tablet.Field", web="127.0.0.1:0") as g:
+        for host, status in ((f"ground.local:{g.port}", 200), (f"tablet.field:{g.port}", 200),
+                             (f"ground.local.evil.example:{g.port}", 403), (f"ground.local:{g.port + 1}", 403),
+                             (f"evil.example:{g.port}", 403)):
+            assert request(g.port, "GET", "/api/state", host=host).status == status, host
+        assert g.state()["http"]["refused"] == {"host": 3}
+
+
 def test_every_answer_forbids_framing_sniffing_and_foreign_scripts(rig):
     for path in ("/", "/app.js", "/api/state", "/nope"):
         r = request(rig.port, "GET", path)

@@ -343,7 +343,6 @@ class CommandClient:
         with self.send_lock:
             return {_command_name(c): n for c, n in self.sent.items()}
 
-
     def command(self, system: int, component: int, command: int, params: tuple[float, ...],
                 tries: int = COMMAND_TRIES, try_s: float = COMMAND_TRY_S) -> dict[str, Any]:
         t0 = time.monotonic()
@@ -459,6 +458,11 @@ class _Handler(BaseHTTPRequestHandler):
     def _error(self, status: int, text: str, headers: Iterable[tuple[str, str]] = ()) -> None:
         self._json(status, {"error": text}, headers)
 
+    def _internal_error(self, text: str) -> None:
+        """A bug of ours: counted where the operator looks (/api/state view_errors), answered 500."""
+        self.view.count_error(text)
+        self._try_error(500, text)
+
     def _try_error(self, status: int, text: str) -> None:
         try:
             self._error(status, text)
@@ -499,6 +503,7 @@ class _Handler(BaseHTTPRequestHandler):
 
     def _admit(self) -> str:
         """Host, then (with a token file) authentication; returns the Host header."""
+        self._bearer = False  # per request: one keep-alive connection may carry several
         host = self._check_host()
         token = self.view.guard.token
         if token is None or self._path() == "/login":
@@ -556,7 +561,7 @@ class _Handler(BaseHTTPRequestHandler):
         except OSError:
             self.view.guard.client_gone()
         except Exception as e:  # one bad request must never take the view down
-            self._try_error(500, f"GET {path}: {type(e).__name__}: {e}")
+            self._internal_error(f"GET {path}: {type(e).__name__}: {e}")
 
     def do_POST(self) -> None:  # noqa: N802
         path = self._path()
@@ -581,7 +586,7 @@ class _Handler(BaseHTTPRequestHandler):
         except OSError:
             self.view.guard.client_gone()
         except Exception as e:
-            self._try_error(500, f"POST {path}: {type(e).__name__}: {e}")
+            self._internal_error(f"POST {path}: {type(e).__name__}: {e}")
 
     def do_OPTIONS(self) -> None:  # noqa: N802
         """A CORS preflight: never granted (no Access-Control-Allow-* ever), so a foreign page's
