@@ -12,6 +12,11 @@ policy, so it lives here once:
   with the bound port (`HostCheck`).
 - Token: `Authorization: Bearer <token>`, compared in constant time (`bearer_ok`); the token
   comes from a file (`read_token_file`), never from the command line, where `ps` shows it.
+  `request_refusal` applies Host and token to one request, in that order, with the status to answer.
+- Resources and errors: `BoundedHTTPServer` serves at most N connections at once (one thread each;
+  one more is answered 503 at once), never resolves names at bind, and writes no traceback: a
+  client hanging up or going quiet is normal, anything else is one line on stderr. Idle
+  connections are closed by the handler's `timeout` (seconds of silence on the socket).
 """
 
 from __future__ import annotations
@@ -20,8 +25,13 @@ import hmac
 import ipaddress
 import os
 import secrets
+import socket
+import socketserver
 import stat
+import sys
+import threading
 from collections.abc import Iterable
+from http.server import ThreadingHTTPServer
 from pathlib import Path
 
 from aerodisp.config import ConfigError
@@ -157,3 +167,78 @@ class HostCheck:
         if name in self.names:
             return True
         return local_addr is not None and name == local_addr.strip("[]").lower()
+
+
+def request_refusal(check: HostCheck, host_values: list[str], local_addr: str | None, token: str | None,
+                    authorization: str | None) -> tuple[int, str] | None:
+    """(HTTP status, why) when a request must be refused, None when it may be answered: 400 without
+    exactly one well-formed Host (RFC 9112 section 3.2), 421 when Host names another server, 401
+    without the bearer token when one is configured (on every route, loopback included)."""
+    if len(host_values) != 1 or split_host(host_values[0]) is None:
+        return 400, "a request needs exactly one well-formed Host header"
+    if not check.allows(host_values[0], local_addr):
+        return 421, "the Host header names another server"
+    if token is not None and not bearer_ok(authorization, token):
+        return 401, "this server needs Authorization: Bearer <token>"
+    return None
+
+
+_BUSY = (b"HTTP/1.0 503 Service Unavailable\r\nContent-Type: text/plain; charset=utf-8\r\n"
+         b"Content-Length: 14\r\nRetry-After: 1\r\nConnection: close\r\n\r\nserver busy\r\n\r\n")
+
+
+class BoundedHTTPServer(ThreadingHTTPServer):
+    """A ThreadingHTTPServer with at most `max_workers` connection threads; a connection beyond
+    them gets a 503 from the accepting thread without blocking it, so a client that holds
+    connections open can delay others by at most the handler's idle timeout, never pile up threads."""
+
+    daemon_threads = True
+    request_queue_size = 64  # a burst of connects waits in the kernel, not in SYN retries
+
+    def __init__(self, address: tuple[str, int], handler, max_workers: int, label: str = "http server") -> None:
+        if ":" in address[0]:
+            self.address_family = socket.AF_INET6
+        self.max_workers = max_workers
+        self.label = label
+        self.busy_refusals = 0
+        self._slots = threading.BoundedSemaphore(max_workers)
+        super().__init__(address, handler)
+
+    def server_bind(self) -> None:
+        socketserver.TCPServer.server_bind(self)  # HTTPServer's would getfqdn() the host: a DNS query at start
+        self.server_name, self.server_port = str(self.server_address[0]), self.server_address[1]
+
+    def process_request(self, request, client_address) -> None:
+        if not self._slots.acquire(blocking=False):
+            self.busy_refusals += 1
+            self._refuse_busy(request)
+            return
+        try:
+            super().process_request(request, client_address)
+        except BaseException:
+            self._slots.release()
+            raise
+
+    def process_request_thread(self, request, client_address) -> None:
+        try:
+            super().process_request_thread(request, client_address)
+        finally:
+            self._slots.release()
+
+    def _refuse_busy(self, request: socket.socket) -> None:
+        try:
+            request.setblocking(False)
+            request.send(_BUSY)
+            request.shutdown(socket.SHUT_WR)
+            request.recv(65536)  # what the client already sent: closing with it unread would reset the reply
+        except OSError:
+            pass
+        request.close()
+
+    def handle_error(self, request, client_address) -> None:
+        exc = sys.exc_info()[1]
+        if isinstance(exc, (ConnectionError, TimeoutError)):
+            return  # a client hanging up or going quiet is normal
+        peer = client_address[0] if isinstance(client_address, tuple) else client_address
+        print(f"{self.label}: error serving {peer}: {type(exc).__name__}: {exc}".replace("\n", " "),
+              file=sys.stderr, flush=True)

@@ -17,7 +17,7 @@ import pytest
 
 from aerodisp.cli import main
 from aerodisp.config import LogbookConfig
-from aerodisp.logbook import offload
+from aerodisp.logbook import offload, pull
 from aerodisp.logbook.recorder import Recorder
 from aerodisp.logbook.synth import Workload, feed_fast, session
 
@@ -39,9 +39,9 @@ def payload(tmp_path):
     ranges: list[str] = []
     orig = srv.RequestHandlerClass._file
 
-    def spy(self, path, size, head_only):
+    def spy(self, *args):
         ranges.append(self.headers.get("Range") or "")
-        orig(self, path, size, head_only)
+        orig(self, *args)
 
     srv.RequestHandlerClass._file = spy
     t = threading.Thread(target=srv.serve_forever, daemon=True)
@@ -79,7 +79,7 @@ def test_pull_copies_finished_segments_verified_and_skips_the_live_one(payload, 
 def test_pull_resumes_with_range_and_checks_sha256(payload, tmp_path):
     d, url, _rec, ranges = payload
     dest = tmp_path / "ground"
-    offload.pull(url, dest, log=lambda _m: None)
+    pull.pull(url, dest, log=lambda _m: None)
     seg = sorted(p for p in dest.iterdir())[0]
     f = seg / "part-000.mcap"
     full = f.read_bytes()
@@ -88,17 +88,17 @@ def test_pull_resumes_with_range_and_checks_sha256(payload, tmp_path):
     (seg / "part-000.mcap.part").write_bytes(full[: len(full) * 2 // 5])
     ranges.clear()
     lines: list[str] = []
-    offload.pull(url, dest, log=lines.append)
+    pull.pull(url, dest, log=lines.append)
     assert f.read_bytes() == full and not (seg / "part-000.mcap.part").exists()
     assert ranges == [f"bytes={len(full) * 2 // 5}-"]
     assert any("resumed" in ln for ln in lines)
     # a corrupt partial copy is caught by the sha256 and removed, the copy fails with one line
     f.unlink()
     (seg / "part-000.mcap.part").write_bytes(b"\0" * 1000)
-    with pytest.raises(offload.PullError, match="sha256 mismatch"):
-        offload.pull(url, dest, log=lambda _m: None)
+    with pytest.raises(pull.PullError, match="sha256 mismatch"):
+        pull.pull(url, dest, log=lambda _m: None)
     assert not (seg / "part-000.mcap.part").exists()
-    offload.pull(url, dest, log=lambda _m: None)  # and the next pull gets it right
+    pull.pull(url, dest, log=lambda _m: None)  # and the next pull gets it right
     assert hashlib.sha256(f.read_bytes()).hexdigest() == hashlib.sha256(full).hexdigest()
 
 

@@ -159,30 +159,54 @@ def _cmd_repair(a) -> int:
 
 
 def _cmd_serve(a) -> int:
+    import math
+
+    from aerodisp.httpguard import read_token_file
     from aerodisp.logbook.offload import make_server
 
     d = Path(a.dir)
     if not d.is_dir():
         return _err(f"{d}: not a directory")
-    srv = make_server(d, a.host, a.port)
-    print(f"serving finished segments of {d} read-only on http://{a.host}:{srv.server_address[1]}/", flush=True)
+    if not 0 <= a.port <= 65535:
+        return _err(f"--port {a.port}: not a port (0 to 65535; 0 picks a free one)")
+    if not (math.isfinite(a.idle_timeout_s) and 0 < a.idle_timeout_s <= 3600):
+        return _err(f"--idle-timeout-s {a.idle_timeout_s}: must be more than 0 and at most 3600")
+    if not 1 <= a.max_connections <= 256:
+        return _err(f"--max-connections {a.max_connections}: must be from 1 to 256")
+    token = read_token_file(a.token_file) if a.token_file else None
+    try:
+        srv = make_server(d, a.host, a.port, token=token, idle_timeout_s=a.idle_timeout_s,
+                          max_connections=a.max_connections, host_names=tuple(a.allow_host))
+    except OSError as e:
+        return _err(f"cannot listen on {a.host}:{a.port}: {e.strerror or e}")
+    host = f"[{a.host}]" if ":" in a.host else a.host
+    print(f"serving finished segments of {d} read-only on http://{host}:{srv.server_address[1]}/"
+          + (f" (bearer token of {a.token_file} required)" if token else ""), flush=True)
     try:
         srv.serve_forever()
+    except KeyboardInterrupt:
+        pass
     finally:
         srv.server_close()
     return 0
 
 
 def _cmd_pull(a) -> int:
-    from aerodisp.logbook.offload import pull
+    import math
 
-    n = pull(a.url, Path(a.dest), a.timeout)
+    from aerodisp.httpguard import read_token_file
+    from aerodisp.logbook.pull import pull
+
+    if not (math.isfinite(a.timeout) and a.timeout > 0):
+        return _err(f"--timeout {a.timeout}: must be a number of seconds above 0")
+    token = read_token_file(a.token_file) if a.token_file else None
+    n = pull(a.url, Path(a.dest), a.timeout, token=token)
     print(f"{n} file(s) copied")
     return 0
 
 
 def _run(a) -> int:
-    from aerodisp.logbook.offload import PullError
+    from aerodisp.logbook.pull import PullError
     from aerodisp.logbook.scan import LogFormatError
 
     try:
@@ -216,11 +240,24 @@ def register(subparsers) -> None:
     q = add("repair", _cmd_repair, "rebuild unfinished files (the recorder also does this at start)")
     q.add_argument("path", help="log directory")
     q.add_argument("--damaged", action="store_true", help="also rebuild closed files that fail verification")
-    q = add("serve", _cmd_serve, "serve finished segments read-only over HTTP (Range supported)")
+    q = add("serve", _cmd_serve, "serve finished segments read-only over HTTP (Range supported; docs/offload.md)")
     q.add_argument("dir")
-    q.add_argument("--port", type=int, default=8080)
-    q.add_argument("--host", default="0.0.0.0")
+    q.add_argument("--host", default="127.0.0.1",
+                   help="address to listen on (default: %(default)s, this machine only); any other needs --token-file")
+    q.add_argument("--port", type=int, default=8080, help="TCP port (default: %(default)s; 0 picks a free one)")
+    q.add_argument("--token-file", help="file holding the bearer token every request must send (mode 600); "
+                                        "required beyond loopback")
+    q.add_argument("--allow-host", action="append", default=[], metavar="NAME",
+                   help="a name clients use for this payload in the Host header (e.g. payload.local); repeatable. "
+                        "Loopback names and the address a client connected to are always allowed")
+    q.add_argument("--idle-timeout-s", type=float, default=30.0,
+                   help="close a connection silent this long (default: %(default)s)")
+    q.add_argument("--max-connections", type=int, default=8,
+                   help="connections served at once, one thread each; more get 503 (default: %(default)s)")
     q = add("pull", _cmd_pull, "copy finished segments from `logs serve`, resuming, sha256-checked (damaged files refused)")
-    q.add_argument("url")
-    q.add_argument("dest")
-    q.add_argument("--timeout", type=float, default=30.0)
+    q.add_argument("url", help="the server, e.g. http://PAYLOAD:8080/")
+    q.add_argument("dest", help="local folder; segments are copied into it by name")
+    q.add_argument("--timeout", type=float, default=30.0,
+                   help="seconds to wait for the server on each read (default: %(default)s; the first listing "
+                        "after a flight reads every new file on the payload)")
+    q.add_argument("--token-file", help="file holding the server's bearer token (mode 600)")

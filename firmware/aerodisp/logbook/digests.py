@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import hashlib
 from pathlib import Path
+from typing import BinaryIO
 
 from aerodisp.logbook.mcap_shims import crc32
 
@@ -19,13 +20,19 @@ def crc_hex(crc: int) -> str:
 
 def file_digests(path: Path, sha256: bool = True) -> tuple[str, str | None]:
     """(crc32 hex, sha256 hex or None) of a whole file, in one read."""
+    with open(path, "rb") as f:
+        return stream_digests(f, sha256)
+
+
+def stream_digests(f: BinaryIO, sha256: bool = True) -> tuple[str, str | None]:
+    """file_digests of what is left to read in an open file (the offload server reads through the
+    descriptor it checked, never through a name that could have been swapped since)."""
     crc = 0
     h = hashlib.sha256() if sha256 else None
-    with open(path, "rb") as f:
-        while block := f.read(_BLOCK):
-            crc = crc32(block, crc)
-            if h is not None:
-                h.update(block)
+    while block := f.read(_BLOCK):
+        crc = crc32(block, crc)
+        if h is not None:
+            h.update(block)
     return crc_hex(crc), (h.hexdigest() if h is not None else None)
 
 

@@ -38,6 +38,7 @@ class FileEntry:
     messages: int | None = None
     note: str = ""
     crc32: str | None = None  # 8 hex digits, of the whole file as closed (digests.crc_hex)
+    digest_mtime_ns: int | None = None  # the file's st_mtime_ns when `logs serve` computed sha256: trusted only while it holds
 
 
 @dataclass
@@ -90,16 +91,28 @@ def load(seg_dir: Path) -> Manifest:
     """Read a segment's manifest; ConfigError (one line) when missing or malformed."""
     p = seg_dir / MANIFEST
     try:
-        d = json.loads(p.read_text())
+        text = p.read_text()
     except FileNotFoundError:
         raise ConfigError(f"{p}: no manifest (not a segment folder)") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+    except (OSError, UnicodeDecodeError) as e:
         raise ConfigError(f"{p}: unreadable manifest: {e}") from None
+    return parse(text, p)
+
+
+def parse(text: str, where: Path | str) -> Manifest:
+    """A manifest from its JSON text; ConfigError (one line, naming `where`) when malformed."""
+    try:
+        d = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise ConfigError(f"{where}: unreadable manifest: {e}") from None
+    if not isinstance(d, dict) or not isinstance(d.get("files", []), list) \
+            or not all(isinstance(f, dict) for f in d.get("files", [])):
+        raise ConfigError(f"{where}: not a segment manifest (a JSON object with a list of files)")
     try:
         files = [FileEntry(**f) for f in d.pop("files", [])]
         return Manifest(files=files, **d)
     except TypeError as e:
-        raise ConfigError(f"{p}: manifest has unexpected fields: {e}") from None
+        raise ConfigError(f"{where}: manifest has unexpected fields: {e}") from None
 
 
 def segment_dirs(log_dir: Path) -> list[Path]:

@@ -28,7 +28,7 @@ from aerodisp import __version__, messages
 from aerodisp.capture.base import Frame
 from aerodisp.config import LogbookConfig
 from aerodisp.logbook import channels as chs
-from aerodisp.logbook import images, mcap_shims
+from aerodisp.logbook import images, mcap_shims, paths
 from aerodisp.logbook import manifest as mf
 from aerodisp.logbook import storage as st
 from aerodisp.logbook.control import StorageStatus
@@ -384,7 +384,7 @@ class Recorder:
             self._emit(messages.SEV_WARNING, f"recording refused: {why}")
             return False, why
         seq = mf.next_sequence(self.log_dir)
-        name = f"{seq:04d}_{datetime.now(UTC):%Y%m%dT%H%M%SZ}"
+        name = paths.segment_name(seq, datetime.now(UTC))
         path = self.log_dir / name
         path.mkdir()
         m = mf.Manifest(name=name, reason_started=reason, start_t_mono_ns=now_ns(), start_utc=_utc_iso(),
@@ -418,7 +418,7 @@ class Recorder:
 
     def _open_file(self) -> None:
         seg = self._seg
-        name = f"part-{seg.file_index:03d}.mcap"
+        name = paths.log_file_name(seg.file_index)
         seg.manifest.files.append(mf.FileEntry(name))
         mf.save(seg.path, seg.manifest)  # announce the file before it exists: repair finds it
         seg.file = LogFile(seg.path / name, self.cfg.chunk_size_bytes)
