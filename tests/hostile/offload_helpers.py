@@ -117,7 +117,9 @@ class Serve:
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=self._err)
         self.banner = self._first_line(start_timeout_s)
         m = re.search(r"http://(\S+):(\d+)/", self.banner)
-        assert m, (self.banner, self.stderr())
+        if m is None:
+            err = self.stop()
+            raise AssertionError(f"logs serve did not start: {self.banner!r} {err!r}")
         self.host, self.port = m.group(1), int(m.group(2))
         self.url = f"http://127.0.0.1:{self.port}"
 

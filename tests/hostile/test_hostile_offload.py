@@ -50,6 +50,19 @@ def payload(recorded, tmp_path) -> Path:
     return d
 
 
+@pytest.fixture
+def serve(tmp_path):
+    """Start `logs serve` processes; each is stopped at the end of the test, passed or failed."""
+    started: list[Serve] = []
+
+    def start(log_dir: Path, *args: str) -> Serve:
+        started.append(Serve(log_dir, tmp_path, *args))
+        return started[-1]
+    yield start
+    for s in started:
+        s.stop()
+
+
 def _listing(port: int) -> dict[str, dict[str, dict]]:
     r = get(port, "/segments.json")
     assert r.status == 200, r
@@ -63,10 +76,10 @@ def _no_traceback(srv: Serve) -> None:
 
 # ---- bind and token --------------------------------------------------------------------------------
 
-def test_default_bind_is_loopback_only(payload, tmp_path):
+def test_default_bind_is_loopback_only(serve, payload, tmp_path):
     help_text = run_cli("logs", "serve", "--help").stdout
     assert "default: 127.0.0.1" in help_text
-    srv = Serve(payload, tmp_path)
+    srv = serve(payload)
     assert srv.host == "127.0.0.1"
     assert listening_sockets(srv.port) == ["0100007F"]  # 127.0.0.1, and nothing else on that port
     assert get(srv.port, "/segments.json").status == 200
@@ -105,11 +118,11 @@ def _routes(payload: Path) -> list[tuple[str, str, int]]:
 
 
 @pytest.mark.parametrize("host", ["127.0.0.1", "0.0.0.0"])
-def test_with_a_token_every_route_needs_it(payload, tmp_path, host):
+def test_with_a_token_every_route_needs_it(serve, payload, tmp_path, host):
     tok_file = tmp_path / "token"
     token = write_token_file(tok_file)
     before = snapshot(payload)
-    srv = Serve(payload, tmp_path, "--host", host, "--token-file", str(tok_file))
+    srv = serve(payload, "--host", host, "--token-file", str(tok_file))
     assert "bearer token" in srv.banner
     assert listening_sockets(srv.port) == (["0100007F"] if host == "127.0.0.1" else ["00000000"])
     seg_names = [p.name for p in segments(payload)]
@@ -148,8 +161,8 @@ def test_pull_token_file_must_be_private(tmp_path):
 
 # ---- Host -------------------------------------------------------------------------------------------
 
-def test_a_foreign_host_header_is_refused_on_every_route(payload, tmp_path):
-    srv = Serve(payload, tmp_path)
+def test_a_foreign_host_header_is_refused_on_every_route(serve, payload, tmp_path):
+    srv = serve(payload)
     p = srv.port
     other_port = p + 1 if p < 65535 else p - 1
     seg_names = [s.name for s in segments(payload)]
@@ -185,7 +198,7 @@ def _planted_segment(log_dir: Path, name: str, entries: list[mf.FileEntry]) -> P
     return seg
 
 
-def test_links_fifos_hard_links_and_foreign_names_are_never_served(payload, tmp_path):
+def test_links_fifos_hard_links_and_foreign_names_are_never_served(serve, payload, tmp_path):
     real = segments(payload)
     a, b = real[0], real[1]
     outside = tmp_path / "outside"
@@ -229,7 +242,7 @@ def test_links_fifos_hard_links_and_foreign_names_are_never_served(payload, tmp_
     shutil.copytree(b, payload / "0019_x")
     outside_before = snapshot(outside)
 
-    srv = Serve(payload, tmp_path)
+    srv = serve(payload)
     listing = _listing(srv.port)
     assert set(listing) == {s.name for s in real} | {"0011_20250101T000000Z", "0012_20250101T000000Z",
                                                       "0015_20250101T000000Z", "0016_20250101T000000Z",
@@ -276,9 +289,9 @@ def test_links_fifos_hard_links_and_foreign_names_are_never_served(payload, tmp_
 
 # ---- files changed after they were listed ------------------------------------------------------------
 
-def test_a_file_damaged_after_its_first_listing_is_listed_damaged_and_pull_skips_it(payload, tmp_path):
+def test_a_file_damaged_after_its_first_listing_is_listed_damaged_and_pull_skips_it(serve, payload, tmp_path):
     s0, s1, s2 = segments(payload)
-    srv = Serve(payload, tmp_path)
+    srv = serve(payload)
     first = _listing(srv.port)
     cached = {s.name: mf.load(s).files[0] for s in (s0, s1, s2)}
     for s in (s0, s1, s2):
@@ -329,11 +342,11 @@ def test_a_file_damaged_after_its_first_listing_is_listed_damaged_and_pull_skips
     _no_traceback(srv)
 
 
-def test_a_change_the_stat_check_cannot_see_is_caught_by_pulls_sha256(payload, tmp_path):
+def test_a_change_the_stat_check_cannot_see_is_caught_by_pulls_sha256(serve, payload, tmp_path):
     """A bit flipped with the mtime put back: the server still lists the cached sha256 (it re-reads
     only what size and mtime say changed), and pull's own sha256 check refuses that file alone."""
     s0, s1, s2 = segments(payload)
-    srv = Serve(payload, tmp_path)
+    srv = serve(payload)
     _listing(srv.port)
     f0 = s0 / "part-000.mcap"
     st = f0.stat()
@@ -355,12 +368,12 @@ def test_a_change_the_stat_check_cannot_see_is_caught_by_pulls_sha256(payload, t
 
 # ---- Range (RFC 9110 section 14) --------------------------------------------------------------------
 
-def test_range_headers_get_the_status_rfc_9110_gives(payload, tmp_path):
+def test_range_headers_get_the_status_rfc_9110_gives(serve, payload, tmp_path):
     seg = segments(payload)[0]
     data = (seg / "part-000.mcap").read_bytes()
     size = len(data)
     big = "9" * 5000
-    srv = Serve(payload, tmp_path)
+    srv = serve(payload)
     path = f"/{seg.name}/part-000.mcap"
     etag = get(srv.port, path, method="HEAD").headers["etag"]
     cases = [  # (headers, status, (first, last) of the body or None for the whole file)
@@ -419,11 +432,11 @@ def _wait_for(pred, timeout_s: float, step_s: float = 0.05):
     return pred()
 
 
-def test_a_client_hanging_up_mid_download_leaves_no_traceback(tmp_path):
+def test_a_client_hanging_up_mid_download_leaves_no_traceback(serve, tmp_path):
     d = tmp_path / "payload"
     data = os.urandom(24 * 1024 * 1024)  # far beyond what socket buffers hold
     seg = add_segment(d, "0001_20250101T000000Z", {"part-000.mcap": data})
-    srv = Serve(d, tmp_path)
+    srv = serve(d)
     get(srv.port, "/segments.json")
     baseline = srv.tasks()
     path = f"/{seg.name}/part-000.mcap"
@@ -468,8 +481,8 @@ def _closed_by_server(s: socket.socket, deadline_s: float) -> tuple[bytes, float
         got += b
 
 
-def test_an_idle_connection_is_closed_within_the_timeout(payload, tmp_path):
-    srv = Serve(payload, tmp_path, "--idle-timeout-s", "1")
+def test_an_idle_connection_is_closed_within_the_timeout(serve, payload, tmp_path):
+    srv = serve(payload, "--idle-timeout-s", "1")
     for opening in (b"", b"GET /segments.json HTTP/1.1\r\nHost: 127.0."):
         s = socket.create_connection(("127.0.0.1", srv.port), timeout=10)
         t0 = time.monotonic()
@@ -481,9 +494,9 @@ def test_an_idle_connection_is_closed_within_the_timeout(payload, tmp_path):
     _no_traceback(srv)
 
 
-def test_connections_beyond_the_bound_get_503_and_threads_stay_bounded(payload, tmp_path):
+def test_connections_beyond_the_bound_get_503_and_threads_stay_bounded(serve, payload, tmp_path):
     bound, idle_s = 4, 2.0
-    srv = Serve(payload, tmp_path, "--max-connections", str(bound), "--idle-timeout-s", str(idle_s))
+    srv = serve(payload, "--max-connections", str(bound), "--idle-timeout-s", str(idle_s))
     assert get(srv.port, "/segments.json").status == 200
     baseline = srv.tasks()
     t0 = time.monotonic()

@@ -170,3 +170,25 @@ def test_a_file_damaged_on_the_card_is_listed_as_such_and_refused_by_pull(payloa
     assert (dest / other.name / "part-000.mcap").read_bytes() == (other / "part-000.mcap").read_bytes()
     assert main(["logs", "verify", str(f)]) == 1
     assert "crc32" in capsys.readouterr().out
+
+
+def test_a_manifest_from_before_digest_mtime_still_loads_and_its_cached_sha256_is_rechecked(payload, capsys):
+    d, url, _rec, _ = payload
+    seg_a, seg_b = sorted(p for p in d.iterdir() if p.is_dir()
+                          and json.loads((p / "manifest.json").read_text())["status"] == "complete")
+    _index(url)  # caches sha256 and the mtime it was computed at
+    true_sha = {}
+    for seg, sha in ((seg_a, None), (seg_b, "0" * 64)):  # as the previous server wrote them: no digest_mtime_ns
+        m = json.loads((seg / "manifest.json").read_text())
+        for f in m["files"]:
+            true_sha[seg.name] = f["sha256"]
+            assert f.pop("digest_mtime_ns") == (seg / f["name"]).stat().st_mtime_ns
+            f["sha256"] = sha or f["sha256"]
+        (seg / "manifest.json").write_text(json.dumps(m))
+    assert main(["logs", "verify", str(seg_a)]) == 0  # the old form loads for every reader
+    capsys.readouterr()
+    listed = {s["name"]: s["files"][0] for s in _index(url)}
+    assert listed[seg_a.name]["sha256"] == true_sha[seg_a.name] and "damaged" not in listed[seg_a.name]
+    assert listed[seg_b.name]["sha256"] is None and "sha256 differs" in listed[seg_b.name]["damaged"]
+    stamped = json.loads((seg_a / "manifest.json").read_text())["files"][0]
+    assert stamped["digest_mtime_ns"] == (seg_a / "part-000.mcap").stat().st_mtime_ns  # re-checked, stamped again

@@ -10,6 +10,8 @@ manifest   segment folders and manifest.json
 scan       tolerant record-level reader: CRC per chunk, skips damage, stops cleanly at a torn end
 repair     rebuild unfinished or damaged files, keep originals as .partial
 storage    free space, used bytes, pruning
-inspect    summaries for list/info; export: measurement CSV; offload: HTTP serve (adds sha256)/pull; cli: `aerodisp logs`
+inspect    summaries for list/info; export: measurement CSV; cli: `aerodisp logs`
+offload    `logs serve`: finished segments read-only over HTTP, adds sha256; pull: `logs pull` (docs/offload.md)
+paths      what a command line may name; the one rule for segment and file names
 synth      synthetic workload for the benchmark and the power-cut tests
 """
