@@ -502,7 +502,10 @@ def test_connections_beyond_the_bound_get_503_and_threads_stay_bounded(serve, pa
     t0 = time.monotonic()
     idle = [socket.create_connection(("127.0.0.1", srv.port), timeout=10) for _ in range(3 * bound)]
     spread = time.monotonic() - t0
-    threads = [srv.tasks() for _ in range(20) if time.sleep(0.02) is None]
+    threads = []
+    for _ in range(20):  # the server's thread count while every worker is held, sampled over 0.4 s
+        threads.append(srv.tasks())
+        time.sleep(0.02)
     newcomer = get(srv.port, "/segments.json")  # while every worker is held: answered at once, not queued
     busy_at = time.monotonic() - t0
     results = [_closed_by_server(s, 15.0) for s in idle]
