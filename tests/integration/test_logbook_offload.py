@@ -17,7 +17,7 @@ import pytest
 
 from aerodisp.cli import main
 from aerodisp.config import LogbookConfig
-from aerodisp.logbook import offload
+from aerodisp.logbook import offload, pull
 from aerodisp.logbook.recorder import Recorder
 from aerodisp.logbook.synth import Workload, feed_fast, session
 
@@ -39,9 +39,9 @@ def payload(tmp_path):
     ranges: list[str] = []
     orig = srv.RequestHandlerClass._file
 
-    def spy(self, path, size, head_only):
+    def spy(self, *args):
         ranges.append(self.headers.get("Range") or "")
-        orig(self, path, size, head_only)
+        orig(self, *args)
 
     srv.RequestHandlerClass._file = spy
     t = threading.Thread(target=srv.serve_forever, daemon=True)
@@ -79,7 +79,7 @@ def test_pull_copies_finished_segments_verified_and_skips_the_live_one(payload, 
 def test_pull_resumes_with_range_and_checks_sha256(payload, tmp_path):
     d, url, _rec, ranges = payload
     dest = tmp_path / "ground"
-    offload.pull(url, dest, log=lambda _m: None)
+    pull.pull(url, dest, log=lambda _m: None)
     seg = sorted(p for p in dest.iterdir())[0]
     f = seg / "part-000.mcap"
     full = f.read_bytes()
@@ -88,17 +88,17 @@ def test_pull_resumes_with_range_and_checks_sha256(payload, tmp_path):
     (seg / "part-000.mcap.part").write_bytes(full[: len(full) * 2 // 5])
     ranges.clear()
     lines: list[str] = []
-    offload.pull(url, dest, log=lines.append)
+    pull.pull(url, dest, log=lines.append)
     assert f.read_bytes() == full and not (seg / "part-000.mcap.part").exists()
     assert ranges == [f"bytes={len(full) * 2 // 5}-"]
     assert any("resumed" in ln for ln in lines)
     # a corrupt partial copy is caught by the sha256 and removed, the copy fails with one line
     f.unlink()
     (seg / "part-000.mcap.part").write_bytes(b"\0" * 1000)
-    with pytest.raises(offload.PullError, match="sha256 mismatch"):
-        offload.pull(url, dest, log=lambda _m: None)
+    with pytest.raises(pull.PullError, match="sha256 mismatch"):
+        pull.pull(url, dest, log=lambda _m: None)
     assert not (seg / "part-000.mcap.part").exists()
-    offload.pull(url, dest, log=lambda _m: None)  # and the next pull gets it right
+    pull.pull(url, dest, log=lambda _m: None)  # and the next pull gets it right
     assert hashlib.sha256(f.read_bytes()).hexdigest() == hashlib.sha256(full).hexdigest()
 
 
@@ -170,3 +170,25 @@ def test_a_file_damaged_on_the_card_is_listed_as_such_and_refused_by_pull(payloa
     assert (dest / other.name / "part-000.mcap").read_bytes() == (other / "part-000.mcap").read_bytes()
     assert main(["logs", "verify", str(f)]) == 1
     assert "crc32" in capsys.readouterr().out
+
+
+def test_a_manifest_from_before_digest_mtime_still_loads_and_its_cached_sha256_is_rechecked(payload, capsys):
+    d, url, _rec, _ = payload
+    seg_a, seg_b = sorted(p for p in d.iterdir() if p.is_dir()
+                          and json.loads((p / "manifest.json").read_text())["status"] == "complete")
+    _index(url)  # caches sha256 and the mtime it was computed at
+    true_sha = {}
+    for seg, sha in ((seg_a, None), (seg_b, "0" * 64)):  # as the previous server wrote them: no digest_mtime_ns
+        m = json.loads((seg / "manifest.json").read_text())
+        for f in m["files"]:
+            true_sha[seg.name] = f["sha256"]
+            assert f.pop("digest_mtime_ns") == (seg / f["name"]).stat().st_mtime_ns
+            f["sha256"] = sha or f["sha256"]
+        (seg / "manifest.json").write_text(json.dumps(m))
+    assert main(["logs", "verify", str(seg_a)]) == 0  # the old form loads for every reader
+    capsys.readouterr()
+    listed = {s["name"]: s["files"][0] for s in _index(url)}
+    assert listed[seg_a.name]["sha256"] == true_sha[seg_a.name] and "damaged" not in listed[seg_a.name]
+    assert listed[seg_b.name]["sha256"] is None and "sha256 differs" in listed[seg_b.name]["damaged"]
+    stamped = json.loads((seg_a / "manifest.json").read_text())["files"][0]
+    assert stamped["digest_mtime_ns"] == (seg_a / "part-000.mcap").stat().st_mtime_ns  # re-checked, stamped again
