@@ -424,3 +424,28 @@ def test_each_page_load_gets_its_own_token_and_each_is_good(rig):
                                                       "Content-Type": "application/json"}, b'{"action": "stop"}')
         assert r.status == 200 and r.json()["result"] == "ACCEPTED", r
     assert delta(refused(_state(rig)), before) == {}
+
+
+def test_connections_beyond_the_bound_get_503_and_threads_stay_bounded():
+    """A client that opens many connections and says nothing holds at most MAX_CONNECTIONS threads;
+    the rest are answered 503 at once, and the view answers again once the idle ones time out."""
+    from aerodisp.ground.web import MAX_CONNECTIONS
+
+    with Ground() as g:
+        pid = g.proc.pid
+        assert request(g.port, "GET", "/").status == 200
+        threads0 = len(os.listdir(f"/proc/{pid}/task"))
+        idle = [socket.create_connection(("127.0.0.1", g.port), timeout=5) for _ in range(MAX_CONNECTIONS + 8)]
+        try:
+            time.sleep(0.5)
+            threads = len(os.listdir(f"/proc/{pid}/task"))
+            assert threads <= threads0 + MAX_CONNECTIONS, (threads0, threads)
+            busy = request(g.port, "GET", "/api/state")
+            assert busy.status == 503, busy
+        finally:
+            for s in idle:
+                s.close()
+        st = wait_until(lambda: (r := request(g.port, "GET", "/api/state")).status == 200 and r.json(), 40,
+                        "the view answering once the idle connections are gone")
+        assert st["now_s"] > 0
+        print(f"threads {threads0} -> {threads} with {len(idle)} idle connections (bound {MAX_CONNECTIONS})")

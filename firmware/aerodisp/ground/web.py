@@ -1,7 +1,7 @@
 """`aerodisp ground --web [HOST:]PORT`: the operator's live view in a browser.
 
 One MAVLink receiver (the main thread: GCS HEARTBEAT at 1 Hz, `GroundDecoder` for everything the
-payload sends) feeds a `GroundState`; a stdlib ThreadingHTTPServer serves
+payload sends) feeds a `GroundState`; httpguard.BoundedHTTPServer (at most MAX_CONNECTIONS threads) serves
 - `/` the page (ground/static: hand-written HTML/JS/CSS, no external resources: the field laptop
   is offline),
 - `/api/state` a JSON snapshot (targets with ~60 s of history, health, events, camera, link),
@@ -28,7 +28,7 @@ import threading
 import time
 from collections import Counter, deque
 from collections.abc import Iterable
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from http.server import BaseHTTPRequestHandler
 from importlib import resources
 from typing import Any, TextIO
 from urllib.parse import parse_qs, urlsplit
@@ -37,6 +37,7 @@ from aerodisp.config import ConfigError
 from aerodisp.ground.cli import visible
 from aerodisp.ground.decode import CameraSeen, GroundDecoder, NamedValue
 from aerodisp.httpguard import (
+    BoundedHTTPServer,
     HostCheck,
     PageTokens,
     Sessions,
@@ -73,6 +74,7 @@ PAGE_TOKEN_SLOT = b"__AERODISP_PAGE_TOKEN__"  # in index.html: replaced by a fre
 PAGE_TOKEN_HEADER = "X-Aerodisp-Page-Token"
 SESSION_COOKIE = "aerodisp_ground_session"
 HANDLER_TIMEOUT_S = 30.0  # a client that stops mid-request (or stops reading) is let go after this
+MAX_CONNECTIONS = 32  # at once (one thread each; SSE streams hold one for SSE_RENEW_S): more get a 503
 # On every response: no sniffing, no framing by other pages (clickjacking of the record buttons),
 # no script or style but our own files, forms post only to us, no referrer to anyone else. (Not
 # "no-referrer": under it Chromium sends our own form's POST with `Origin: null`, refused.)
@@ -699,8 +701,7 @@ class _Handler(BaseHTTPRequestHandler):
             hub.unsubscribe(client)
 
 
-class _Server(ThreadingHTTPServer):
-    daemon_threads = True
+class _Server(BoundedHTTPServer):
     view: WebView
 
     def handle_error(self, request: Any, client_address: Any) -> None:
@@ -733,7 +734,7 @@ class WebView:
         self._pub_lock = threading.Lock()  # state + hub move together: a snapshot's event_id is exact
         self.commands = CommandClient(conn, self.send_lock)
         self.static = _static_files()
-        self.httpd: ThreadingHTTPServer | None = None
+        self.httpd: BoundedHTTPServer | None = None
         self._http_thread: threading.Thread | None = None
         self._stop = threading.Event()
         self.errors: Counter[str] = Counter()  # messages the view failed on (never expected)
@@ -743,7 +744,7 @@ class WebView:
     def start_http(self, host: str, port: int) -> str:
         handler = type("Handler", (_Handler,), {"view": self})
         server = type("Server", (_Server,), {"view": self})
-        self.httpd = server((host, port), handler)
+        self.httpd = server((host, port), handler, MAX_CONNECTIONS, "aerodisp ground")
         h, p = self.httpd.server_address[:2]
         self.guard.bind(host, p)
         self._http_thread = threading.Thread(target=self.httpd.serve_forever, kwargs={"poll_interval": 0.2},
