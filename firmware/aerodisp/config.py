@@ -200,6 +200,11 @@ class LogbookConfig:
     crop_rgb_encoding: str = field(default="bgr8_planar", metadata=choices("bgr8_planar", "bgr8"))
 
 
+# System ids of the ground stations whose commands the camera takes: 245 is MAVSDK's default, 255
+# QGroundControl's, MAVProxy's and `aerodisp ground`'s.
+DEFAULT_GCS_SYSTEMS = (245, 255)
+
+
 @dataclass(frozen=True)
 class MavlinkConfig:
     enabled: bool = True
@@ -222,6 +227,13 @@ class MavlinkConfig:
     link_timeout_s: float = field(default=3.0, metadata=rng(0.5, 60.0))
     reconnect_max_s: float = field(default=8.0, metadata=rng(0.1, 120.0))  # backoff cap
     sync_lost_after_s: float = field(default=5.0, metadata=rng(0.5, 120.0))  # no TIMESYNC reply: event
+    # Commands to the camera are taken only from these system ids; any other system's are ignored
+    # (no ACK, counted): [] takes none.
+    gcs_systems: tuple[int, ...] = field(default=DEFAULT_GCS_SYSTEMS, metadata=rng(1, 255))
+    # MAVLink2 signing key file, relative to this config ("" = no signing): 64 hex digits or a
+    # passphrase as MAVProxy's `signing setup` takes it (aerodisp.mavlink.signing), chmod 600. With a key
+    # the camera takes only signed commands (unsigned ones get DENIED) and the payload signs all it sends.
+    signing_key_file: str = ""
 
     def __post_init__(self):
         from aerodisp.mavlink.transport import parse_endpoint
@@ -230,6 +242,11 @@ class MavlinkConfig:
             parse_endpoint(self.autopilot)
         except ValueError as e:
             raise ValueError(f"autopilot: {e}") from None
+        gcs = tuple(self.gcs_systems)
+        bad = [s for s in gcs if isinstance(s, bool) or not isinstance(s, int) or not 1 <= s <= 255]
+        if bad:
+            raise ValueError(f"gcs_systems: system ids are 1..255, got {bad[0]!r}")
+        object.__setattr__(self, "gcs_systems", gcs)
 
     def streams_hz(self) -> dict[str, float]:
         """The streams the payload asks the autopilot for (message name -> Hz), only those > 0."""

@@ -71,8 +71,11 @@ def test_arm_starts_and_disarm_finishes_a_segment(tmp_path: Path):
         assert wait_until(lambda: json.loads(mpath.read_text())["status"] == "complete", 5.0), mpath.read_text()
         assert json.loads(mpath.read_text())["reason_stopped"] == "disarmed"
         assert arming.transitions == 2
-        assert [e.text for e in events if e.text.startswith(("armed:", "disarmed:"))] == [
-            "armed: recording", "disarmed: recording finished"]
+        # the handler logs after stop_segment returns, which may be just after the manifest is written
+        def said():
+            return [e.text for e in events if e.text.startswith(("armed:", "disarmed:"))]
+
+        assert wait_until(lambda: said() == ["armed: recording", "disarmed: recording finished"], 3.0), said()
         from mcap.reader import make_reader
 
         with open(next((tmp_path / seg).glob("*.mcap")), "rb") as f:
@@ -81,4 +84,25 @@ def test_arm_starts_and_disarm_finishes_a_segment(tmp_path: Path):
     finally:
         ap.stop()
         link.stop()
+        rec.close()
+
+
+def test_only_the_payloads_autopilot_arms(tmp_path: Path):
+    """ArduPilot forwards every vehicle's HEARTBEAT: another system's (component 1, armed) must not
+    start a segment; the link's autopilot's does."""
+    events = []
+    cfg = LogbookConfig(log_dir=str(tmp_path), record_on_start=False, reserve_mb=0.0)
+    rec = Recorder(cfg, tmp_path, SessionInfo(now_ns(), "test", "", "", "", "sim"), on_event=events.append)
+    arming = ArmingSegments(rec, events.append, autopilot_sysid=lambda: 1)
+    parser = mavlink2.MAVLink(None)
+    try:
+        for sysid in (2, 1):
+            mav = mavlink2.MAVLink(None, sysid, 1)
+            hb = mav.heartbeat_encode(mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                      mavlink2.MAV_MODE_FLAG_SAFETY_ARMED, 0, mavlink2.MAV_STATE_ACTIVE)
+            for m in parser.parse_buffer(hb.pack(mav)):
+                arming.handle(m, now_ns())
+            assert rec.storage().recording == (sysid == 1)
+        assert arming.transitions == 1
+    finally:
         rec.close()

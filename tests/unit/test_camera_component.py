@@ -389,3 +389,30 @@ def test_fuzz_garbage_never_crashes(rig):
     msgs = rig.command(m2.MAV_CMD_REQUEST_MESSAGE, m2.MAVLINK_MSG_ID_CAMERA_INFORMATION,
                        until={"COMMAND_ACK", "CAMERA_INFORMATION"})
     assert acks(msgs) == [(m2.MAV_CMD_REQUEST_MESSAGE, m2.MAV_RESULT_ACCEPTED)]
+
+
+def test_commands_from_other_systems_ignored_counted_and_logged_once(rig):
+    """Only mavlink.gcs_systems (default 245, 255) may command the camera: another system's command
+    gets no ACK and changes nothing; the refusals are counted, the first logged at once, the rest in a
+    rate-limited total."""
+    events: list[Event] = []
+    rig.cam._on_event = events.append
+    stranger = m2.MAVLink(None, 77, 190)
+    addr = rig.cam_conn.port.getsockname()
+    for _ in range(3):
+        msg = stranger.command_long_encode(CAM_SYS, CAM_COMP, m2.MAV_CMD_VIDEO_START_CAPTURE, 0, 0, 0, 0, 0, 0, 0, 0)
+        rig.gcs.port.sendto(msg.pack(stranger), addr)
+    assert rig.pump() == 3
+    assert acks(rig.collect()) == []
+    assert rig.rec.segment is None and rig.rec.calls == []
+    st = rig.cam.stats()
+    assert (st["refused_system"], st["commands"], st["acks"]) == (3, 0, {})
+    assert [e.text.split(":")[:3] for e in events] == [["camera", " refused commands", " not_gcs"]]
+    assert "system 77" in events[0].text and events[0].source == "camera"
+    t = time.monotonic_ns()
+    rig.cam.tick(t)
+    rig.cam.tick(t + 6 * 10**9)  # past the 5 s report period: the running totals
+    assert len(events) == 2 and events[1].text.endswith("totals not_gcs 3 (3 in all)")
+    # the ground stations' commands still work
+    msgs = rig.command(m2.MAV_CMD_VIDEO_START_CAPTURE, 0, 0, until={"COMMAND_ACK"})
+    assert acks(msgs) == [(m2.MAV_CMD_VIDEO_START_CAPTURE, m2.MAV_RESULT_ACCEPTED)]

@@ -105,3 +105,55 @@ def test_series_slides_and_rejects_out_of_order():
     assert s.n <= 16 and s.t[s.n - 1] == 990
     i0, i1, u = s.bracket(985)
     assert s.v[i0][0] + u * (s.v[i1][0] - s.v[i0][0]) == pytest.approx(98.5)
+
+
+# ---------------------------------------------------------------- implausible telemetry
+def _msg(name: str, *fields):
+    from aerodisp.mavlink import mavlink2
+
+    cls = {"q": mavlink2.MAVLink_attitude_quaternion_message, "e": mavlink2.MAVLink_attitude_message,
+           "l": mavlink2.MAVLink_local_position_ned_message, "g": mavlink2.MAVLink_global_position_int_message}[name]
+    return cls(0, *fields)
+
+
+def test_implausible_telemetry_dropped_and_counted():
+    rejects = []
+    tagger = Tagger(stale_after_s=0.5, on_reject=lambda reason, detail: rejects.append(reason))
+    nan, inf = float("nan"), float("inf")
+    bad = [
+        _msg("q", nan, 0, 0, 0, 0, 0, 0), _msg("q", 0, 0, 0, 0, 0, 0, 0), _msg("q", 2, 0, 0, 0, 0, 0, 0),
+        _msg("q", inf, 1, 0, 0, 0, 0, 0),
+        _msg("e", nan, 0, 0, 0, 0, 0), _msg("e", 0, 10.0, 0, 0, 0, 0),
+        _msg("l", nan, 0, 0, 0, 0, 0), _msg("l", 0, 0, 0, 1e4, 0, 0), _msg("l", 2e6, 0, 0, 0, 0, 0),
+        _msg("g", 910_000_000, 100, 250_000, 0, 0, 0, 0, 0), _msg("g", 100, -1_810_000_000, 250_000, 0, 0, 0, 0, 0),
+        _msg("g", 449_745_000, -932_356_000, 2_000_000_000, 0, 0, 0, 0, 0),
+    ]
+    assert not any(tagger.add_message(m, T0 + k) for k, m in enumerate(bad))
+    assert rejects == ["attitude_quaternion"] * 4 + ["attitude"] * 2 + ["local_position"] * 3 + ["global_position"] * 3
+    assert tagger.rejected == {"attitude_quaternion": 4, "attitude": 2, "local_position": 3, "global_position": 3}
+    assert all(s.n == 0 for s in tagger.series.values())
+    # lat = lon = 0 is ArduPilot's "no position yet": not stored, not an error
+    assert not tagger.add_message(_msg("g", 0, 0, 584_000, 0, 0, 0, 0, 0), T0)
+    assert tagger.no_fix == 1 and len(rejects) == 12
+    tag = tagger.tag(T0 + 100)
+    assert tag.q_wxyz is None and tag.pos_ned_m is None and tag.lat_deg is None and tag.stale
+
+
+def test_near_unit_quaternion_normalised_and_extrapolation_kept_in_range():
+    tagger = Tagger(stale_after_s=0.5)
+    assert tagger.add_message(_msg("q", 1.05, 0, 0, 0, 0, 0, 0), T0)
+    assert tagger.tag(T0).q_wxyz == (1.0, 0.0, 0.0, 0.0)
+    # a latitude rising to the pole, a speed rising to the limit: extrapolating past the newest
+    # message would leave the range; the newest is held instead
+    assert tagger.add_message(_msg("g", 899_000_000, 0, 100_000, 0, 0, 0, 0, 0), T0)
+    assert tagger.add_message(_msg("g", 900_000_000, 0, 100_000, 0, 0, 0, 0, 0), T0 + 50_000_000)
+    assert tagger.add_message(_msg("l", 0, 0, 0, 900.0, 0, 0), T0)
+    assert tagger.add_message(_msg("l", 1, 0, 0, 1000.0, 0, 0), T0 + 50_000_000)
+    tag = tagger.tag(T0 + 90_000_000)  # u = 1.8
+    assert tag.lat_deg == pytest.approx(90.0) and tag.vel_ned_m_s[0] == pytest.approx(1000.0)
+    assert tag.pos_ned_m[0] == pytest.approx(1.0)  # the whole row is held
+    # inside the range extrapolation goes on as before
+    tagger2 = Tagger(stale_after_s=0.5)
+    tagger2.add_message(_msg("l", 0, 0, 0, 1.0, 0, 0), T0)
+    tagger2.add_message(_msg("l", 1, 0, 0, 2.0, 0, 0), T0 + 50_000_000)
+    assert tagger2.tag(T0 + 75_000_000).pos_ned_m[0] == pytest.approx(1.5)

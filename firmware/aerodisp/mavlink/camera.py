@@ -6,6 +6,14 @@ own encoder. It answers only what is addressed to it (its component id, or broad
 camera commands it supports: a broadcast it does not support belongs to someone else), and every
 command it takes gets one COMMAND_ACK with the true result, before any reply message.
 
+Who may command it: only the ground stations' system ids (mavlink.gcs_systems). A command from any
+other system is ignored as if addressed elsewhere (no ACK: an ACK would tell a stranger the camera
+listens, and answering a flood would put it on the radio) and counted. With a signing key
+(`require_signed`), only commands whose signature the link verified are taken; an unsigned or badly
+signed one from a ground station is answered DENIED (the operator must learn why nothing happens;
+those ACKs are rate-limited) and counted. Refusals go to the log as rate-limited Events
+(`on_event`), not one per command.
+
 `handle(msg, t_mono_ns)` and `tick(t_mono_ns)` may run on different threads (the link's reader
 and its ticker): one lock guards the state.
 """
@@ -15,14 +23,18 @@ from __future__ import annotations
 import math
 import threading
 from collections import Counter
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any
 
 from aerodisp import __version__
+from aerodisp.config import DEFAULT_GCS_SYSTEMS
 from aerodisp.logbook.control import RecordingControl, StorageStatus
 from aerodisp.mavlink import mavlink2 as mav2
+from aerodisp.mavlink.rejects import RateLimit, RejectTally
+from aerodisp.mavlink.signing import carries_signature
 from aerodisp.mavlink.statustext import CountingSender, StatusTexter
-from aerodisp.messages import SEV_ERROR, SEV_INFO, SEV_WARNING
+from aerodisp.messages import SEV_ERROR, SEV_INFO, SEV_WARNING, Event
 from aerodisp.timebase import NS_PER_MS, NS_PER_S
 
 MIB = 1024 * 1024
@@ -30,6 +42,7 @@ HEARTBEAT_PERIOD_NS = NS_PER_S
 STORAGE_POLL_NS = NS_PER_S // 2  # recorder state changes on its own (disk full): notice within this
 STORAGE_ID = 1  # the one storage: the log disk
 MAX_STATUS_HZ = 10.0
+DENIED_ACKS_PER_S, DENIED_ACKS_BURST = 2.0, 10  # ACKs for refused (unsigned) commands
 
 RESULT_NAMES = {
     mav2.MAV_RESULT_ACCEPTED: "ACCEPTED",
@@ -85,6 +98,10 @@ class CameraCounters:
     malformed: int = 0  # NaN / out-of-range parameters, bad stream or storage ids
     unsupported: int = 0
     ignored: int = 0  # commands for another component or system
+    refused_system: int = 0  # from a system not in gcs_systems: no ACK
+    refused_unsigned: int = 0  # signing required, no signature: DENIED
+    refused_bad_signature: int = 0  # signing required, signature wrong, replayed or stale: DENIED
+    denials_not_acked: int = 0  # refused ones whose DENIED the rate limit held back
     acks: Counter | None = None  # by result name
 
     def __post_init__(self) -> None:
@@ -117,12 +134,18 @@ def _int_param(p: tuple[float, ...], i: int, allowed: range | tuple[int, ...], w
 
 class CameraComponent:
     def __init__(self, mav: Any, recording: RecordingControl, info: CameraInfo | None = None,
-                 t0_ns: int | None = None) -> None:
+                 t0_ns: int | None = None, gcs_systems: Iterable[int] = DEFAULT_GCS_SYSTEMS,
+                 require_signed: bool = False, on_event: Callable[[Event], None] | None = None) -> None:
         self.mav = mav
         self.recording = recording
         self.info = info or CameraInfo()
-        self.system_id = int(mav.srcSystem)
         self.component_id = int(mav.srcComponent)
+        self.gcs_systems = frozenset(int(s) for s in gcs_systems)
+        self.require_signed = require_signed
+        self._on_event = on_event
+        self.refusals = RejectTally("camera: refused commands")
+        self._denied_acks = RateLimit(DENIED_ACKS_PER_S, DENIED_ACKS_BURST)
+        self._events: list[str] = []  # refusal texts, logged once the lock is released
         self.counters = CameraCounters()
         self.sender = CountingSender(mav)
         self.texts = StatusTexter(self.sender, per_s=0.5, burst=3)
@@ -146,8 +169,17 @@ class CameraComponent:
             return
         with self._lock:
             self._on_command(msg, t_mono_ns)
+        self._flush_events(t_mono_ns)
+
+    @property
+    def system_id(self) -> int:
+        """The autopilot's system id: the link updates the encoder's once it hears the autopilot."""
+        return int(self.mav.srcSystem)
 
     def tick(self, t_mono_ns: int) -> None:
+        totals = self.refusals.due(t_mono_ns)
+        if totals is not None:
+            self._emit(SEV_WARNING, totals, t_mono_ns)
         with self._lock:
             if self._t0_ns is None:
                 self._t0_ns = t_mono_ns
@@ -166,8 +198,51 @@ class CameraComponent:
         with self._lock:
             c = self.counters
             return {"commands": c.commands, "malformed": c.malformed, "unsupported": c.unsupported,
-                    "ignored": c.ignored, "acks": dict(c.acks), "texts_dropped": self.texts.dropped,
+                    "ignored": c.ignored, "refused_system": c.refused_system, "refused_unsigned": c.refused_unsigned,
+                    "refused_bad_signature": c.refused_bad_signature, "denials_not_acked": c.denials_not_acked,
+                    "acks": dict(c.acks), "texts_dropped": self.texts.dropped,
                     "bytes_sent": dict(self.sender.bytes_sent)}
+
+    # ------------------------------------------------------------------ refusals
+    def _emit(self, severity: int, text: str, t_ns: int) -> None:
+        if self._on_event is not None:
+            self._on_event(Event(t_mono_ns=t_ns, severity=severity, source="camera", text=text))
+
+    def _flush_events(self, t_ns: int) -> None:
+        with self._lock:
+            texts, self._events = self._events, []
+        for text in texts:
+            self._emit(SEV_WARNING, text, t_ns)
+
+    def _refuse(self, reason: str, detail: str, t_ns: int) -> None:
+        text = self.refusals.count(reason, detail, t_ns)
+        if text is not None:
+            self._events.append(text)
+
+    def _authorised(self, msg: Any, command: int, t_ns: int) -> bool:
+        """A ground station's command, signed when signing is required; refusals counted (and
+        DENIED to a ground station whose command was not signed)."""
+        src = msg.get_srcSystem()
+        if src not in self.gcs_systems:
+            self.counters.refused_system += 1
+            self._refuse("not_gcs", f"command {command} from system {src}, not in mavlink.gcs_systems "
+                                    f"{sorted(self.gcs_systems)} (not answered)", t_ns)
+            return False
+        if not self.require_signed or msg.get_signed():
+            return True
+        if carries_signature(msg):
+            self.counters.refused_bad_signature += 1
+            reason, why = "bad_signature", "signature wrong, replayed or stale"
+        else:
+            self.counters.refused_unsigned += 1
+            reason, why = "unsigned", "not signed"
+        self._refuse(reason, f"command {command} from {src}/{msg.get_srcComponent()}: {why} (DENIED)", t_ns)
+        if self._denied_acks.allow(t_ns):
+            self._ack(msg, command, mav2.MAV_RESULT_DENIED)
+            self.texts.send(SEV_WARNING, f"camera: command {command} refused: {why}; signing required", t_ns)
+        else:
+            self.counters.denials_not_acked += 1
+        return False
 
     # ------------------------------------------------------------------ commands
     def _addressed(self, msg: Any, command: int) -> bool:
@@ -181,6 +256,8 @@ class CameraComponent:
         command = int(msg.command)
         if not self._addressed(msg, command):
             self.counters.ignored += 1
+            return
+        if not self._authorised(msg, command, t_ns):
             return
         self.counters.commands += 1
         try:

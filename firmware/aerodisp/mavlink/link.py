@@ -7,6 +7,15 @@ requests, stream (re)requests, runs the watchdog and the registered tickers. A l
 `link_timeout_s` is "stale": the port is reopened with exponential backoff (up to
 `reconnect_max_s`) and the streams are asked for again when it talks again. An autopilot reboot
 (the boot clock jumping back) forgets the time sync and asks for every stream again.
+
+Nothing from the link is trusted for arriving: every field the payload keeps is range-checked
+(aerodisp.mavlink.plausible, in the time sync and the tagger), SYSTEM_TIME goes through a robust UTC
+estimate (aerodisp.mavlink.utc), and what is refused is counted by reason in `status().rejected`
+and logged as rate-limited Events (aerodisp.mavlink.rejects). On udpin, frames that claim the
+autopilot's identity from another address than the autopilot's do not move the reply address
+while the autopilot still talks from its own. With a signing key (mavlink.signing_key_file) every
+frame the payload sends is signed and received signatures are checked (aerodisp.mavlink.signing);
+what a signature must guard is decided by the receiving component (the camera's commands).
 """
 
 from __future__ import annotations
@@ -18,10 +27,11 @@ from typing import Any
 
 from aerodisp import messages
 from aerodisp.config import MavlinkConfig
-from aerodisp.mavlink import mavlink2
+from aerodisp.mavlink import mavlink2, signing, utc
+from aerodisp.mavlink.rejects import RejectTally
 from aerodisp.mavlink.streams import MavParser, RateMeter, StreamRequester
 from aerodisp.mavlink.tagging import Tagger
-from aerodisp.mavlink.timesync import TimeSync
+from aerodisp.mavlink.timesync import BOOT_AHEAD, BOOT_BEHIND, BOOT_REBOOT, TimeSync
 from aerodisp.mavlink.transport import TransportError, UdpTransport, make_transport
 from aerodisp.timebase import now_ns
 
@@ -48,6 +58,9 @@ class LinkStatus:
     dispatch_errors: int = 0  # decoded messages the link's own handling failed on
     connection: str = ""
     use_message_interval: bool = True
+    rejected: dict[str, int] = field(default_factory=dict)  # implausible or foreign input, by reason
+    signing: bool = False  # a signing key is configured: what we send is signed
+    signatures: dict[str, int] = field(default_factory=dict)  # received: good, bad, replayed, ...
 
 
 class _LinkFile:
@@ -61,27 +74,42 @@ class _LinkFile:
 
 
 class _Encoder(mavlink2.MAVLink):
-    """A pymavlink encoder that several threads may send with."""
+    """A pymavlink encoder that several threads may send with. Every encoder of a link shares one
+    send lock and, when signing, one timestamp clock: two encoders may speak for the same component
+    (the companion's own and the downlink's), and a receiver drops a signed frame whose timestamp
+    is not above the last one of its (link, system, component)."""
 
-    def __init__(self, file, src_system: int, src_component: int):
+    def __init__(self, file, src_system: int, src_component: int, lock: threading.Lock,
+                 clock: signing.SigningClock | None, key: bytes | None):
         super().__init__(file, src_system, src_component)
-        self._send_lock = threading.Lock()
+        self._send_lock = lock
+        self._clock = clock
+        if key is not None:
+            signing.sign_outgoing(self, key)
 
     def send(self, mavmsg, force_mavlink1: bool = False) -> None:
         with self._send_lock:
+            if self._clock is not None:
+                self.signing.timestamp = self._clock.next()
             super().send(mavmsg, force_mavlink1=force_mavlink1)
 
 
 class AutopilotLink:
-    def __init__(self, cfg: MavlinkConfig, on_record: Callable[[Any], None] | None = None):
+    def __init__(self, cfg: MavlinkConfig, on_record: Callable[[Any], None] | None = None,
+                 signing_key: bytes | None = None):
         self.cfg = cfg
         self._on_record = on_record
         self.transport = make_transport(cfg.autopilot)
-        self.parser = MavParser()
-        self.timesync = TimeSync()
+        self.signing_key = signing_key
+        self._clock = signing.SigningClock() if signing_key is not None else None
+        self._send_lock = threading.Lock()
+        self.parser = MavParser(signing_key)
+        self.rejects = RejectTally("rejected from the autopilot link")
+        self.timesync = TimeSync(on_reject=self._reject)
         self._synced_since_ns: int | None = None
         self._last_timesync_ns = 0
-        self.tagger = Tagger(cfg.stale_after_s)
+        self._peer_heard_ns: int | None = None  # udpin: the autopilot last spoke from transport.peer
+        self.tagger = Tagger(cfg.stale_after_s, on_reject=self._reject)
         self.rates = RateMeter()
         self.requester = StreamRequester(cfg.streams_hz())
         self._lock = threading.Lock()
@@ -126,7 +154,7 @@ class AutopilotLink:
     def encoder(self, component_id: int) -> mavlink2.MAVLink:
         with self._lock:
             src = self.autopilot_sysid if self.autopilot_sysid is not None else self.cfg.source_system
-            enc = _Encoder(_LinkFile(self), src, component_id)
+            enc = _Encoder(_LinkFile(self), src, component_id, self._send_lock, self._clock, self.signing_key)
             self._encoders.append(enc)
         return enc
 
@@ -149,7 +177,8 @@ class AutopilotLink:
                           stream_rates_hz=self.rates.rates(now), tx_errors=self.tx_errors,
                           handler_errors=self.handler_errors, timer_errors=self.timer_errors,
                           dispatch_errors=self.dispatch_errors, connection=str(self.transport.ep),
-                          use_message_interval=self.requester.use_interval)
+                          use_message_interval=self.requester.use_interval, rejected=self.rejects.snapshot(),
+                          signing=self.signing_key is not None, signatures=self.parser.signature_counts())
 
     @property
     def local_port(self) -> int:
@@ -166,6 +195,13 @@ class AutopilotLink:
 
     def _event(self, severity: int, text: str) -> None:
         self._record(messages.Event(t_mono_ns=now_ns(), severity=severity, source="mavlink", text=text))
+
+    def _reject(self, reason: str, detail: str) -> None:
+        """Something from the link was refused: counted; the first of its kind is logged at once,
+        the rest in the watchdog's rate-limited totals."""
+        text = self.rejects.count(reason, detail, now_ns())
+        if text is not None:
+            self._event(messages.SEV_WARNING, text)
 
     def _set_state(self, state: str, why: str, severity: int) -> None:
         if state != self._state:
@@ -210,20 +246,41 @@ class AutopilotLink:
             if not data:
                 continue
             t_rx = now_ns()
-            self.rx_bytes += len(data)
-            self._record(messages.RawMavlink(t_mono_ns=t_rx, direction="rx", data=data))
-            msgs = self.parser.feed(data)
-            from_ap = False
-            for m in msgs:
-                try:
-                    from_ap |= self._dispatch(m, t_rx)
-                except Exception:  # noqa: BLE001 - a message that breaks our own handling is bad input
-                    self.dispatch_errors += 1
+            from_ap, any_msgs = self.feed(data, t_rx)
             if datagrams:
                 self.parser.reset()  # a frame never spans datagrams: a partial one is damage
-                # udpin answers the sender of the autopilot's frames (anyone's, until it is known)
-                if from_ap or (msgs and self.autopilot_sysid is None):
-                    self.transport.accept_peer()
+                self._choose_peer(from_ap, any_msgs, t_rx)
+
+    def feed(self, data: bytes, t_rx_ns: int) -> tuple[bool, bool]:
+        """Take bytes as received at host time t_rx_ns (what the rx thread does with each read):
+        recorded raw, decoded, dispatched. Returns (any frame from the autopilot, any frame)."""
+        self.rx_bytes += len(data)
+        self._record(messages.RawMavlink(t_mono_ns=t_rx_ns, direction="rx", data=data))
+        msgs = self.parser.feed(data)
+        from_ap = False
+        for m in msgs:
+            try:
+                from_ap |= self._dispatch(m, t_rx_ns)
+            except Exception:  # noqa: BLE001 - a message that breaks our own handling is bad input
+                self.dispatch_errors += 1
+        return from_ap, bool(msgs)
+
+    def _choose_peer(self, from_ap: bool, any_msgs: bool, t_rx: int) -> None:
+        """udpin answers the sender of the autopilot's frames (anyone's, until it is known). Once
+        the autopilot has spoken from an address, another address claiming to be the autopilot
+        takes over only after that one has been silent for link_timeout_s (a restarted router):
+        otherwise a forger with the autopilot's ids would get every reply, the time sync included."""
+        t = self.transport
+        if from_ap:
+            quiet = self._peer_heard_ns is None or t_rx - self._peer_heard_ns > self.cfg.link_timeout_s * 1e9
+            if t.last_addr == t.peer or quiet:
+                t.accept_peer()
+                self._peer_heard_ns = t_rx
+            else:
+                self._reject("foreign_address", f"frames with the autopilot's ids from {t.last_addr}, "
+                                                f"while it talks from {t.peer}")
+        elif any_msgs and self.autopilot_sysid is None:
+            t.accept_peer()
 
     def _schedule_reopen(self) -> None:
         if self._reopen_at_ns is None:
@@ -264,21 +321,14 @@ class AutopilotLink:
             # only the autopilot's answers: a ground station that answers our (forwarded) requests
             # with its own clock comes back through the autopilot too
             if m.tc1 != 0 and from_ap:
-                s = self.timesync.on_reply(m.ts1, m.tc1, t_rx)
-                if s is not None:
-                    if self._sync_lost_reported:
-                        self._sync_lost_reported = False
-                        self._event(messages.SEV_INFO, "time sync regained")
-                    self._record(s)
-                    if s.reboot:
-                        self._on_reboot("TIMESYNC boot time jumped back")
+                self._on_timesync(m, t_rx)
         elif from_ap and tp in _TIMED:
-            if self.timesync.check_boot_ms(m.time_boot_ms, t_rx):
-                self._on_reboot(f"{tp} time_boot_ms jumped back")
-            t_msg = self.timesync.to_mono_ns(m.time_boot_ms * 1_000_000)
-            self.tagger.add_message(m, t_msg if t_msg is not None else t_rx)
+            t_msg = self._message_time(tp, m.time_boot_ms, t_rx)
+            if t_msg is not None:
+                self.tagger.add_message(m, t_msg)
         elif from_ap and tp == "SYSTEM_TIME":
-            self.timesync.on_system_time(m.time_unix_usec, m.time_boot_ms, t_rx)
+            if self._message_time(tp, m.time_boot_ms, t_rx) is not None:
+                self._on_system_time(m, t_rx)
         elif tp == "COMMAND_ACK" and from_ap:
             if m.target_component in (0, self.cfg.companion_component):
                 self.requester.on_ack(m.command, m.result)
@@ -288,6 +338,39 @@ class AutopilotLink:
             except Exception:  # noqa: BLE001 - one broken handler must not silence the others
                 self.handler_errors += 1
         return from_ap
+
+    def _on_timesync(self, m, t_rx: int) -> None:
+        s = self.timesync.on_reply(m.ts1, m.tc1, t_rx)
+        if s is None:
+            return
+        if self._sync_lost_reported:
+            self._sync_lost_reported = False
+            self._event(messages.SEV_INFO, "time sync regained")
+        self._record(s)
+        if s.reboot:
+            self._on_reboot("TIMESYNC boot time jumped back")
+
+    def _message_time(self, tp: str, time_boot_ms: int, t_rx: int) -> int | None:
+        """Host time of a message's time_boot_ms (its receive time while unsynced); None when the
+        stamp cannot be right (dropped, counted)."""
+        verdict = self.timesync.check_boot_ms(time_boot_ms, t_rx)
+        if verdict == BOOT_REBOOT:
+            self._on_reboot(f"{tp} time_boot_ms jumped back (TIMESYNC silent)")
+        elif verdict in (BOOT_AHEAD, BOOT_BEHIND):
+            when = "after it arrived" if verdict == BOOT_AHEAD else "over 1 s before the autopilot's clock"
+            self._reject(f"boot_ms_{verdict}", f"{tp} time_boot_ms={time_boot_ms} stamped {when}")
+            return None
+        t_msg = self.timesync.to_mono_ns(time_boot_ms * 1_000_000)
+        return t_msg if t_msg is not None else t_rx
+
+    def _on_system_time(self, m, t_rx: int) -> None:
+        verdict = self.timesync.on_system_time(m.time_unix_usec, m.time_boot_ms, t_rx)
+        if verdict == utc.ANCHORED:
+            self._event(messages.SEV_INFO, f"UTC from the autopilot's GPS time: {utc.MIN_AGREE} SYSTEM_TIME "
+                                           f"agree within {utc.TOLERANCE_NS / 1e6:.0f} ms")
+        elif verdict == utc.REANCHORED:
+            self._event(messages.SEV_WARNING, "UTC re-anchored: the autopilot's GPS time stepped and "
+                                              f"{utc.MIN_AGREE}+ SYSTEM_TIME agree on the new one")
 
     def _on_autopilot_heartbeat(self, sysid: int, t_rx: int) -> None:
         if self.autopilot_sysid != sysid:
@@ -356,6 +439,9 @@ class AutopilotLink:
         if self._state == "stale" and self._reopen_at_ns is None and t - (self._last_rx_ns or t) > timeout_ns:
             # silent port: reopen it (a USB adapter replugged comes back as a new device instance)
             self._schedule_reopen()
+        totals = self.rejects.due(t)
+        if totals is not None:
+            self._event(messages.SEV_WARNING, totals)
         last = self.timesync.last_sample_ns
         if last is not None and t - last > self.cfg.sync_lost_after_s * 1e9 and not self._sync_lost_reported:
             self._sync_lost_reported = True

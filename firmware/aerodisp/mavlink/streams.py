@@ -41,10 +41,19 @@ class MavParser:
 
     pymavlink's robust mode drops a whole declared frame length on a bad CRC, which on a serial
     line swallows the good frame after a truncated one; here the bytes after the bad frame's first
-    byte are scanned again (as the C library's parser does), and every error is counted."""
+    byte are scanned again (as the C library's parser does), and every error is counted.
 
-    def __init__(self) -> None:
-        self._mav = mavlink2.MAVLink(None)
+    With a signing key, signatures are checked (aerodisp.mavlink.signing.SigningMAVLink): every
+    frame still decodes, and `msg.get_signed()` says whether it carried a valid signature."""
+
+    def __init__(self, signing_key: bytes | None = None) -> None:
+        self._signing = signing_key is not None
+        if signing_key is None:
+            self._mav = mavlink2.MAVLink(None)
+        else:
+            from aerodisp.mavlink.signing import SigningMAVLink
+
+            self._mav = SigningMAVLink(signing_key)
         self._mav.robust_parsing = True
         self.good = 0
         self.bad_crc = 0  # bad CRC, bad length, bad flags: damaged or truncated frames
@@ -54,6 +63,10 @@ class MavParser:
     @property
     def errors(self) -> int:
         return self.bad_crc + self.bad_prefix + self.unknown
+
+    def signature_counts(self) -> dict[str, int]:
+        """Received signatures by outcome (empty without a key)."""
+        return dict(getattr(self._mav, "signature_counts", {}))
 
     def reset(self) -> None:
         """Forget a partial frame (at a datagram boundary: UDP never splits frames)."""
@@ -97,6 +110,8 @@ class MavParser:
                         break
                 else:
                     self.good += 1
+                    if self._signing:
+                        self._mav.commit(m)
                     out.append(m)
             if pending is None:
                 return out

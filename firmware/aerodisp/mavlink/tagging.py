@@ -7,6 +7,12 @@ available (the receive time otherwise, which is late by the link's delay). If th
 after the newest message (the frame is tagged before the next message arrives), the last two
 messages are extrapolated for at most one message interval, then held.
 
+Every message is range-checked before it is stored (aerodisp.mavlink.plausible): what is implausible
+is dropped, counted in `rejected` and passed to `on_reject(reason, detail)`. A tag is made only of
+stored rows; where extrapolating two of them would leave the plausible range (a latitude past the
+pole, a speed past the limit) the newest row is held instead, so a tag never holds a value no
+autopilot could send.
+
 `age_ns` of a tag: capture instant minus the time of the newest message used, over all streams
 (negative when the capture lies between two messages). `stale`: no attitude, or some stream that
 has delivered before has nothing within `stale_after_s` before the capture instant.
@@ -14,12 +20,15 @@ has delivered before has nothing within `stale_after_s` before the capture insta
 
 from __future__ import annotations
 
+import collections
 import math
 import threading
+from collections.abc import Callable
 
 import numpy as np
 
 from aerodisp import messages
+from aerodisp.mavlink import plausible
 
 
 class Series:
@@ -94,10 +103,14 @@ def euler_to_q(roll: float, pitch: float, yaw: float) -> tuple[float, float, flo
             cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
 
 
+_ROW_OK = {"LOCAL_POSITION_NED": plausible.local_ok, "GLOBAL_POSITION_INT": plausible.global_ok}
+
+
 class Tagger:
     QUAT, EULER, LOCAL, GLOBAL = "ATTITUDE_QUATERNION", "ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"
 
-    def __init__(self, stale_after_s: float, capacity: int = 512):
+    def __init__(self, stale_after_s: float, capacity: int = 512,
+                 on_reject: Callable[[str, str], None] | None = None):
         self.stale_ns = int(stale_after_s * 1e9)
         self._lock = threading.Lock()
         self.series = {
@@ -106,7 +119,10 @@ class Tagger:
             self.LOCAL: Series(6, capacity),
             self.GLOBAL: Series(3, capacity),  # lat deg, lon deg, alt msl m
         }
-        self.dropped = 0
+        self.dropped = 0  # out of order
+        self.no_fix = 0  # GLOBAL_POSITION_INT with lat = lon = 0: no position yet
+        self.rejected: collections.Counter[str] = collections.Counter()
+        self._on_reject = on_reject
 
     def add(self, name: str, t_ns: int, row) -> None:
         with self._lock:
@@ -114,18 +130,29 @@ class Tagger:
                 self.dropped += 1
 
     def add_message(self, msg, t_ns: int) -> bool:
-        """Store a telemetry message at host time t_ns; False if it is not one the tagger uses."""
+        """Store a telemetry message at host time t_ns; False if it is not one the tagger uses or
+        it was dropped as implausible (counted)."""
         tp = msg.get_type()
-        if tp == self.QUAT:
-            self.add(tp, t_ns, (msg.q1, msg.q2, msg.q3, msg.q4))
-        elif tp == self.EULER:
-            self.add(tp, t_ns, euler_to_q(msg.roll, msg.pitch, msg.yaw))
-        elif tp == self.LOCAL:
-            self.add(tp, t_ns, (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz))
-        elif tp == self.GLOBAL:
-            self.add(tp, t_ns, (msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3))
-        else:
+        try:
+            if tp == self.QUAT:
+                row = plausible.quaternion((msg.q1, msg.q2, msg.q3, msg.q4))
+            elif tp == self.EULER:
+                row = euler_to_q(*plausible.euler(msg.roll, msg.pitch, msg.yaw))
+            elif tp == self.LOCAL:
+                row = plausible.local_row(msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
+            elif tp == self.GLOBAL:
+                row = plausible.global_row(msg.lat, msg.lon, msg.alt)
+                if row is None:
+                    self.no_fix += 1
+                    return False
+            else:
+                return False
+        except plausible.Implausible as e:
+            self.rejected[e.reason] += 1
+            if self._on_reject is not None:
+                self._on_reject(e.reason, str(e))
             return False
+        self.add(tp, t_ns, row)
         return True
 
     def clear(self) -> None:
@@ -143,6 +170,8 @@ class Tagger:
             row = s.v[i0].copy()
         else:
             row = s.v[i0] + u * (s.v[i1] - s.v[i0])
+            if u > 1.0 and not _ROW_OK[name](row):
+                row = s.v[i1].copy()  # extrapolated out of range: hold the newest
         return row, int(s.t[max(i0, i1)])
 
     def _attitude(self, t_ns: int):

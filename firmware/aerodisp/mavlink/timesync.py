@@ -16,29 +16,48 @@ exist). The stated 1-sigma uncertainty: the true line lies inside the band (widt
 the centre) with a slope somewhere in the range the bounds allow (range / sqrt(12) per second
 away from the centre).
 
-A reboot shows as the boot clock jumping back: a reply (or a message's time_boot_ms) more than
-REBOOT_JUMP_NS earlier than the estimate predicts. Then every sample is dropped (also when a
-TIMESYNC reply is that far ahead: a different autopilot behind a reconnected port). A message's
-time_boot_ms is only checked for going back (it arrives late, never early).
+A reboot shows as the boot clock jumping back: a reply more than REBOOT_JUMP_NS earlier than the
+estimate predicts. Then every sample is dropped (also when a TIMESYNC reply is that far ahead: a
+different autopilot behind a reconnected port). A reply counts only if it echoes the ts1 of one of
+our own requests, so TIMESYNC is the authority on the boot clock while it answers.
+
+A message's time_boot_ms (`check_boot_ms`) cannot be stamped after it arrived (AHEAD_TOL_NS, for the
+estimate's error) and is not more than REBOOT_JUMP_NS behind: such a message is dropped, not
+believed. It may declare a reboot (or a new autopilot) only while TIMESYNC has been silent for
+TIMESYNC_TRUSTED_NS, and only when JUMP_CONFIRMATIONS messages agree on the new boot clock: one
+forged or corrupt time_boot_ms cannot throw the sync away.
+
+Every field taken from the link is range-checked (aerodisp.mavlink.plausible); what is implausible
+is dropped and counted in `rejected` (and passed to `on_reject(reason, detail)`).
+UTC comes from SYSTEM_TIME through `aerodisp.mavlink.utc.UtcEstimate`.
 """
 
 from __future__ import annotations
 
 import collections
 import math
-import statistics
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from aerodisp import messages
+from aerodisp.mavlink import plausible
+from aerodisp.mavlink.utc import UtcEstimate
 
 REBOOT_JUMP_NS = 1_000_000_000
 DRIFT_MAX_PPM = 500.0  # no crystal is worse; bounds the fitted slope
 DRIFT_PRIOR_PPM = 50.0  # 1 sigma of an unknown drift, used before MIN_DRIFT_SPAN_S of samples
 MIN_DRIFT_SPAN_S = 3.0
 MIN_RTT_NS = 20_000.0  # no round trip is trusted more than this
+AHEAD_TOL_NS = 100_000_000  # a message's time_boot_ms this far past its arrival: impossible
+TIMESYNC_TRUSTED_NS = 2_000_000_000  # a TIMESYNC reply this recent outranks any message's time_boot_ms
+JUMP_CONFIRMATIONS = 3  # messages agreeing on a new boot clock (within JUMP_AGREE_NS) to believe it
+JUMP_AGREE_NS = 100_000_000
+JUMP_WINDOW_NS = 3_000_000_000
+
+BOOT_OK, BOOT_AHEAD, BOOT_BEHIND, BOOT_REBOOT, BOOT_NEW_CLOCK = "ok", "ahead", "behind", "reboot", "new_clock"
 
 
 @dataclass(slots=True)
@@ -49,7 +68,8 @@ class _Sample:
 
 
 class TimeSync:
-    def __init__(self, window_s: float = 60.0, bin_s: float = 1.0, max_pending: int = 64):
+    def __init__(self, window_s: float = 60.0, bin_s: float = 1.0, max_pending: int = 64,
+                 on_reject: Callable[[str, str], None] | None = None):
         self.window_ns = int(window_s * 1e9)
         self.bin_ns = int(bin_s * 1e9)
         self._lock = threading.Lock()
@@ -67,7 +87,10 @@ class TimeSync:
         self._var0 = 0.0
         self._var_b = 0.0
         self._have = False
-        self._utc_minus_mono: collections.deque[int] = collections.deque(maxlen=33)
+        self.utc = UtcEstimate()
+        self._jumps: collections.deque[tuple[int, int]] = collections.deque(maxlen=16)  # (t_recv, boot - t_recv)
+        self._on_reject = on_reject
+        self.rejected: collections.Counter[str] = collections.Counter()
         self.samples_total = 0
         self.reboots = 0
         self.last_sample_ns: int | None = None
@@ -90,40 +113,76 @@ class TimeSync:
             rtt = t_recv_ns - ts1_ns
             if rtt < 0:
                 return None
-            t_mid = ts1_ns + rtt // 2
-            jump = self._jump(tc1_ns, t_mid)
-            reboot = jump < 0
-            if jump:  # back: a reboot; forward: another autopilot behind a reconnected port
-                self._forget()
-                self.reboots += reboot
-            s = _Sample(t_mid, rtt, tc1_ns - t_mid)
-            self._add(s)
-            used = self._refit()
-            self.samples_total += 1
-            self.last_sample_ns = t_recv_ns
-            off, unc = self._offset_at(t_mid)
-            return messages.TimeSyncSample(t_mono_ns=t_mid, rtt_ns=rtt, tc1_ns=tc1_ns, offset_ns=int(round(off)),
-                                           drift_ppm=self._b * 1e6, uncertainty_ns=int(round(unc)),
-                                           used=id(s) in used, reboot=reboot)
+            try:
+                plausible.boot_ns(tc1_ns)
+                plausible.rtt_ns(rtt)
+            except plausible.Implausible as e:
+                bad = e
+            else:
+                return self._take_reply(ts1_ns, tc1_ns, t_recv_ns, rtt)
+        self._reject(bad)  # outside the lock: the callback may log
+        return None
 
-    def check_boot_ms(self, time_boot_ms: int, t_recv_ns: int) -> bool:
-        """A message's time_boot_ms: True (and everything reset) if the boot clock went back."""
-        with self._lock:
-            if self._jump(time_boot_ms * 1_000_000, t_recv_ns) >= 0:
-                return False
+    def _take_reply(self, ts1_ns: int, tc1_ns: int, t_recv_ns: int, rtt: int) -> messages.TimeSyncSample:
+        """Called with the lock held: a plausible reply of ours joins the fit."""
+        t_mid = ts1_ns + rtt // 2
+        jump = self._jump(tc1_ns, t_mid)
+        reboot = jump < 0
+        if jump:  # back: a reboot; forward: another autopilot behind a reconnected port
             self._forget()
-            self.reboots += 1
-            return True
+            self.reboots += reboot
+        s = _Sample(t_mid, rtt, tc1_ns - t_mid)
+        self._add(s)
+        used = self._refit()
+        self.samples_total += 1
+        self.last_sample_ns = t_recv_ns
+        off, unc = self._offset_at(t_mid)
+        return messages.TimeSyncSample(t_mono_ns=t_mid, rtt_ns=rtt, tc1_ns=tc1_ns, offset_ns=int(round(off)),
+                                       drift_ppm=self._b * 1e6, uncertainty_ns=int(round(unc)),
+                                       used=id(s) in used, reboot=reboot)
 
-    def on_system_time(self, time_unix_usec: int, time_boot_ms: int, t_recv_ns: int) -> None:
-        """SYSTEM_TIME: time_unix_usec is 0 until the autopilot has GPS time."""
-        if time_unix_usec <= 0:
-            return
+    def check_boot_ms(self, time_boot_ms: int, t_recv_ns: int) -> str:
+        """A message's time_boot_ms against the estimate: BOOT_OK (use it), BOOT_AHEAD / BOOT_BEHIND
+        (drop it), or BOOT_REBOOT / BOOT_NEW_CLOCK (confirmed: every sample was dropped, use it
+        unsynced)."""
+        with self._lock:
+            if not self._have:
+                return BOOT_OK
+            boot = time_boot_ms * 1_000_000
+            d = boot - (t_recv_ns + self._offset_at(t_recv_ns)[0])
+            if -REBOOT_JUMP_NS <= d <= AHEAD_TOL_NS:
+                return BOOT_OK
+            verdict = BOOT_AHEAD if d > 0 else BOOT_BEHIND
+            if abs(d) > REBOOT_JUMP_NS and self._timesync_silent(t_recv_ns) and self._confirmed(boot - t_recv_ns,
+                                                                                                 t_recv_ns):
+                self._forget()
+                if d > 0:
+                    return BOOT_NEW_CLOCK
+                self.reboots += 1
+                return BOOT_REBOOT
+            return verdict
+
+    def on_system_time(self, time_unix_usec: int, time_boot_ms: int, t_recv_ns: int) -> str | None:
+        """SYSTEM_TIME: time_unix_usec is 0 until the autopilot has GPS time (None: nothing to do).
+        Otherwise what UtcEstimate made of it, or "range" when the time is not plausible. The
+        caller checks time_boot_ms first (check_boot_ms)."""
+        if time_unix_usec == 0:
+            return None
+        try:
+            utc = plausible.utc_ns(time_unix_usec)
+        except plausible.Implausible as e:
+            self._reject(e)
+            return "range"
         t_mono = self.to_mono_ns(time_boot_ms * 1_000_000)
         if t_mono is None:
             t_mono = t_recv_ns
-        with self._lock:
-            self._utc_minus_mono.append(time_unix_usec * 1000 - t_mono)
+        verdict = self.utc.add(utc - t_mono, t_recv_ns)
+        if verdict == "outlier":
+            off = (utc - t_mono - (self.utc.value() or 0)) / 1e9
+            self._reject(plausible.Implausible(
+                "system_time_outlier", f"SYSTEM_TIME time_unix_usec={time_unix_usec} is {off:+.3f} s off the "
+                                       f"UTC the autopilot's other SYSTEM_TIMEs agree on"))
+        return verdict
 
     # ------------------------------------------------------------------ answers
     @property
@@ -166,10 +225,8 @@ class TimeSync:
             return int(round(t))
 
     def to_utc_ns(self, t_mono_ns: int) -> int | None:
-        with self._lock:
-            if not self._utc_minus_mono:
-                return None
-            return t_mono_ns + int(statistics.median(self._utc_minus_mono))
+        d = self.utc.value()
+        return None if d is None else t_mono_ns + d
 
     # ---------------------------------------------------------------- internals
     def _forget(self) -> None:
@@ -178,7 +235,22 @@ class TimeSync:
         self._newest = None
         self._have = False
         self._a = self._b = 0.0
-        self._utc_minus_mono.clear()
+        self._jumps.clear()
+        self.utc.clear()
+
+    def _reject(self, e: plausible.Implausible) -> None:
+        self.rejected[e.reason] += 1
+        if self._on_reject is not None:
+            self._on_reject(e.reason, str(e))
+
+    def _timesync_silent(self, t_ns: int) -> bool:
+        return self.last_sample_ns is None or t_ns - self.last_sample_ns > TIMESYNC_TRUSTED_NS
+
+    def _confirmed(self, off_ns: int, t_ns: int) -> bool:
+        """Remember a jumped time_boot_ms; True once JUMP_CONFIRMATIONS recent ones agree on it."""
+        self._jumps.append((t_ns, off_ns))
+        agree = sum(1 for t, o in self._jumps if t_ns - t <= JUMP_WINDOW_NS and abs(o - off_ns) <= JUMP_AGREE_NS)
+        return agree >= JUMP_CONFIRMATIONS
 
     def _jump(self, boot_ns: int, t_mono_ns: int) -> int:
         """-1 if boot_ns is more than REBOOT_JUMP_NS behind the prediction, +1 if that far ahead."""

@@ -2,7 +2,8 @@
 
 Armed -> a segment starts ("armed"); disarmed -> it is finished ("disarmed"). Only transitions act:
 the first HEARTBEAT seen sets the state (starting a segment if the vehicle is already armed), so a
-disarmed vehicle never stops a segment the operator started from the ground.
+disarmed vehicle never stops a segment the operator started from the ground. Only the payload's own
+autopilot counts (`autopilot_sysid`, the link's): ArduPilot forwards other vehicles' HEARTBEATs too.
 """
 
 from __future__ import annotations
@@ -19,15 +20,19 @@ MAV_MODE_FLAG_SAFETY_ARMED = 128
 
 
 class ArmingSegments:
-    def __init__(self, recording: RecordingControl, on_event: Callable[[Event], None]):
+    def __init__(self, recording: RecordingControl, on_event: Callable[[Event], None],
+                 autopilot_sysid: Callable[[], int | None] | None = None):
         self._rec = recording
         self._on_event = on_event
+        self._autopilot_sysid = autopilot_sysid
         self.armed: bool | None = None
         self.transitions = 0
 
     def handle(self, msg, t_mono_ns: int) -> None:
         if (msg.get_type() != "HEARTBEAT" or msg.get_srcComponent() != MAV_COMP_ID_AUTOPILOT1
                 or msg.autopilot == MAV_AUTOPILOT_INVALID):
+            return
+        if self._autopilot_sysid is not None and msg.get_srcSystem() != self._autopilot_sysid():
             return
         armed = bool(msg.base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
         if armed == self.armed:

@@ -146,6 +146,7 @@ class Payload:
     def _build(self) -> None:
         from aerodisp.logbook.recorder import Recorder
 
+        signing_key = self._signing_key()  # first: a bad key file stops the start before anything runs
         self.source = self._make_source()
         self._pipeline, targets = self._make_pipeline(self.source)
         self.stats.total = len(targets.rois)
@@ -154,28 +155,40 @@ class Payload:
             self.recorder = Recorder(self.cfg.logbook, self.log_dir, self._session(), on_event=self.publish_event)
             self.bus.subscribe(self.recorder.put)
         if self.cfg.mavlink.enabled:
-            self._build_mavlink([r.name for r in targets.rois])
+            self._build_mavlink([r.name for r in targets.rois], signing_key)
 
-    def _build_mavlink(self, roi_names: list[str]) -> None:
+    def _signing_key(self) -> bytes | None:
+        mc = self.cfg.mavlink
+        if not (mc.enabled and mc.signing_key_file):
+            return None
+        from aerodisp.mavlink.signing import load_key
+
+        return load_key(self.cfg.resolve(mc.signing_key_file))
+
+    def _build_mavlink(self, roi_names: list[str], signing_key: bytes | None = None) -> None:
         from aerodisp.mavlink.link import AutopilotLink
 
         if self.rig == "sim":
             self._start_autopilot_sim()
         mc = self.cfg.mavlink
-        self.link = AutopilotLink(mc, on_record=self._on_link_record)
+        self.link = AutopilotLink(mc, on_record=self._on_link_record, signing_key=signing_key)
         if self.recorder is not None:
             from aerodisp.mavlink.camera import CameraComponent, CameraInfo
 
             cam = self.source.camera
             model = self.scenario.camera.name if self.scenario is not None else "OAK-D Pro"
             info = CameraInfo(model=f"{model} (aerodisp)"[:32], resolution_h_px=cam.width, resolution_v_px=cam.height)
-            self.camera = CameraComponent(self.link.encoder(mc.camera_component), self.recorder, info)
+            self.camera = CameraComponent(self.link.encoder(mc.camera_component), self.recorder, info,
+                                          gcs_systems=mc.gcs_systems, require_signed=signing_key is not None,
+                                          on_event=self.publish_event)
             self.link.add_handler(self.camera.handle)
             self.link.add_ticker(self.camera.tick, 10.0)
         if self.recorder is not None and self.cfg.logbook.segments_follow_arming:
             from aerodisp.supervisor.arming import ArmingSegments
 
-            self.link.add_handler(ArmingSegments(self.recorder, self.publish_event).handle)
+            link = self.link
+            self.link.add_handler(ArmingSegments(self.recorder, self.publish_event,
+                                                 autopilot_sysid=lambda: link.autopilot_sysid).handle)
         if self.cfg.downlink.enabled:
             from aerodisp.mavlink.downlink import Downlink
 
