@@ -91,7 +91,8 @@ class Ground(threading.Thread):
 class Service:
     """`aerodisp run` as a process; its output lines are collected as they come."""
 
-    def __init__(self, tmp: Path, extra_toml: str = "", duration_s: float = 120.0):
+    def __init__(self, tmp: Path, extra_toml: str = "", duration_s: float = 120.0, gcs_port: int | None = None):
+        """`gcs_port`: where the simulated autopilot's GCS link sends (default: this test's own Ground)."""
         self.companion_port = free_udp_port()
         self.ground = Ground()
         self.log_dir = tmp / "logs"
@@ -105,7 +106,7 @@ autopilot = "udpin:127.0.0.1:{self.companion_port}"
 {extra_toml}
 [sim_autopilot]
 companion = "udpout:127.0.0.1:{self.companion_port}"
-gcs = "udpout:127.0.0.1:{self.ground.port}"
+gcs = "udpout:127.0.0.1:{gcs_port or self.ground.port}"
 """)
         self.duration_s = duration_s
         self.lines: queue.Queue[str] = queue.Queue()

@@ -78,8 +78,8 @@ def hang_up(sock: socket.socket) -> None:
 class Ground:
     """`aerodisp ground` in its own process on ephemeral loopback ports; stdout kept as bytes."""
 
-    def __init__(self, *args: str, web: str | None = "127.0.0.1:0") -> None:
-        cmd = [sys.executable, "-m", "aerodisp", "ground", "--connect", "udpin:127.0.0.1:0", "--sse-renew-s", "0.5",
+    def __init__(self, *args: str, web: str | None = "127.0.0.1:0", connect: str = "udpin:127.0.0.1:0") -> None:
+        cmd = [sys.executable, "-m", "aerodisp", "ground", "--connect", connect, "--sse-renew-s", "0.5",
                "--duration", "120"]
         if web is not None:
             cmd += ["--web", web]

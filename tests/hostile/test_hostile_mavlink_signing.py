@@ -235,3 +235,33 @@ def test_forged_future_timestamp_cannot_lock_out_the_ground_station(signed_rig):
     acks = _send_and_collect(g, [signer.pack(command(START, 0, 0)), signer.pack(command(STOP, 0))])
     assert [(a.command, a.result) for a in acks] == [(START, ACCEPTED), (STOP, ACCEPTED)]
     assert link.status().signatures.get("bad", 0) >= 1
+
+
+def test_the_ground_view_commands_a_signing_payload_only_with_the_key(tmp_path):
+    """`aerodisp ground --web` in front of a payload that requires signed commands: without
+    --signing-key-file its Start is DENIED (nothing recorded); with the payload's key file it is
+    ACCEPTED and a segment is recorded."""
+    from hostile_mavlink_run import free_udp_port
+    from hostile_web_helpers import Ground as GroundView
+    from hostile_web_helpers import origin, page_token, request
+
+    key = write_key(tmp_path / "signing.key", KEY_HEX)
+    gcs_port = free_udp_port()
+    svc = Service(tmp_path, extra_toml=f'signing_key_file = "{key}"\n[logbook]\nrecord_on_start = false\n',
+                  gcs_port=gcs_port)
+    results = {}
+    with svc:
+        for signed in (False, True):
+            args = ("--signing-key-file", str(key)) if signed else ()
+            with GroundView("--quiet", *args, connect=f"udpin:127.0.0.1:{gcs_port}") as g:
+                assert wait_until(lambda: (s := g.state())["camera"] is not None and s["camera"], 60.0), \
+                    "\n".join(svc.output[-20:])
+                page = {"Origin": origin(g.url), "X-Aerodisp-Page-Token": page_token(g.url),
+                        "Content-Type": "application/json"}
+                r = request(g.port, "POST", "/api/record", page, b'{"action": "start"}')
+                results[signed] = r.json()["result"]
+                if not signed:
+                    assert not list(svc.log_dir.rglob("*.mcap")), "an unsigned ground started a segment"
+        assert wait_until(lambda: list(svc.log_dir.rglob("*.mcap")), 5.0)
+        assert svc.stop() == 0
+    assert results == {False: "DENIED", True: "ACCEPTED"}, results

@@ -35,6 +35,9 @@ def register(sub: Any) -> None:
     p.add_argument("--web-name", action="append", default=[], metavar="NAME",
                    help="with --web: a host name this view is reached by (e.g. ground.local), accepted in the "
                         "Host header besides the loopback names and the address bound; repeatable")
+    p.add_argument("--signing-key-file", default=None, metavar="FILE",
+                   help="sign what the ground sends (MAVLink2) with this key: the payload's mavlink.signing_key_file "
+                        "(64 hex digits or a passphrase, chmod 600); needed when the payload requires signed commands")
     p.add_argument("--quiet", action="store_true", help="with --web: print only the URL, not every summary")
     p.add_argument("--sse-renew-s", type=float, default=15.0,
                    help="with --web: end each live event stream after this many seconds (the page reconnects "
@@ -96,19 +99,17 @@ def format_item(item: Any) -> str:
     return repr(item)
 
 
-def listen(connect: str, duration_s: float | None, out: TextIO, system_id: int = 255) -> int:
+def listen(connect: str, duration_s: float | None, out: TextIO, system_id: int = 255,
+           signing_key_file: str | None = None) -> int:
     from aerodisp.ground.decode import GroundDecoder
-    from aerodisp.mavlink import mavutil
+    from aerodisp.ground.link import open_link, print_listening
     from aerodisp.timebase import now_ns
 
-    try:
-        conn = mavutil.mavlink_connection(connect, source_system=system_id, source_component=190)
-    except Exception as e:  # pymavlink raises whatever the OS or its URL parser raises
-        print(f"aerodisp ground: cannot open {connect!r}: {e}", file=sys.stderr)
+    link = open_link(connect, system_id, signing_key_file)
+    if link is None:
         return 2
-    port = getattr(conn, "port", None)
-    if hasattr(port, "getsockname"):
-        print(f"listening on {connect} (udp port {port.getsockname()[1]})", file=out, flush=True)
+    conn = link.conn
+    print_listening(link, connect, out)
     dec = GroundDecoder()
     t_end = None if duration_s is None else time.monotonic() + duration_s
     t_hb = 0.0
@@ -116,10 +117,7 @@ def listen(connect: str, duration_s: float | None, out: TextIO, system_id: int =
         while t_end is None or time.monotonic() < t_end:
             if time.monotonic() - t_hb >= 1.0:
                 t_hb = time.monotonic()
-                try:
-                    conn.mav.heartbeat_send(6, 8, 0, 0, 4)  # MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, ACTIVE
-                except OSError:
-                    pass  # udpin: nobody to send to until the first packet arrives
+                link.heartbeat()
             msg = conn.recv_match(blocking=True, timeout=0.2)
             if msg is None:
                 continue
@@ -128,7 +126,7 @@ def listen(connect: str, duration_s: float | None, out: TextIO, system_id: int =
     except KeyboardInterrupt:
         pass
     finally:
-        conn.close()
+        link.close()
     if dec.errors:
         print(f"decode errors: {dict(dec.errors)}", file=out, flush=True)
     print(f"summaries: {dec.summaries} ({dec.partial_summaries} partial)", file=out, flush=True)
@@ -145,5 +143,5 @@ def run(args: argparse.Namespace) -> int:
         from aerodisp.ground.web import serve
 
         return serve(args.connect, args.web, args.duration, sys.stdout, args.system, args.quiet, args.sse_renew_s,
-                     args.token_file, args.web_name)
-    return listen(args.connect, args.duration, sys.stdout, args.system)
+                     args.token_file, args.web_name, args.signing_key_file)
+    return listen(args.connect, args.duration, sys.stdout, args.system, args.signing_key_file)

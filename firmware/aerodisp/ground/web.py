@@ -318,8 +318,8 @@ class CommandClient:
     """COMMAND_LONG out, the matching COMMAND_ACK back (from the reader thread), with retries as
     ground stations do (the camera's start/stop are idempotent, so a retry after a lost ACK is safe)."""
 
-    def __init__(self, conn: Any, send_lock: threading.Lock) -> None:
-        self.conn = conn
+    def __init__(self, mav: Any, send_lock: threading.Lock) -> None:
+        self.mav = mav
         self.send_lock = send_lock
         self._cond = threading.Condition()
         self._waiting: tuple[int, int, int] | None = None  # (command, system, component)
@@ -338,7 +338,7 @@ class CommandClient:
     def send(self, system: int, component: int, command: int, params: tuple[float, ...], confirmation: int = 0) -> None:
         p = list(params) + [0.0] * (7 - len(params))
         with self.send_lock:
-            self.conn.mav.command_long_send(system, component, command, confirmation, *p)
+            self.mav.command_long_send(system, component, command, confirmation, *p)
             self.sent[command] += 1
 
     def sent_by_name(self) -> dict[str, int]:
@@ -722,8 +722,9 @@ class WebView:
     """Receiver + state + HTTP server around one open pymavlink connection."""
 
     def __init__(self, conn: Any, out: TextIO | None = None, history_s: float = HISTORY_S,
-                 sse_renew_s: float = SSE_RENEW_S, guard: WebGuard | None = None) -> None:
+                 sse_renew_s: float = SSE_RENEW_S, guard: WebGuard | None = None, mav: Any = None) -> None:
         self.conn = conn
+        self.mav = conn.mav if mav is None else mav  # what it sends with (ground.link: signed when keyed)
         self.guard = guard or WebGuard()
         self.sse_renew_s = sse_renew_s
         self.out = out
@@ -732,7 +733,7 @@ class WebView:
         self.decoder = GroundDecoder()
         self.send_lock = threading.Lock()
         self._pub_lock = threading.Lock()  # state + hub move together: a snapshot's event_id is exact
-        self.commands = CommandClient(conn, self.send_lock)
+        self.commands = CommandClient(self.mav, self.send_lock)
         self.static = _static_files()
         self.httpd: BoundedHTTPServer | None = None
         self._http_thread: threading.Thread | None = None
@@ -782,7 +783,7 @@ class WebView:
     def _heartbeat(self) -> None:
         try:
             with self.send_lock:
-                self.conn.mav.heartbeat_send(mav2.MAV_TYPE_GCS, mav2.MAV_AUTOPILOT_INVALID, 0, 0, mav2.MAV_STATE_ACTIVE)
+                self.mav.heartbeat_send(mav2.MAV_TYPE_GCS, mav2.MAV_AUTOPILOT_INVALID, 0, 0, mav2.MAV_STATE_ACTIVE)
         except OSError:
             pass  # udpin: nobody to send to until the first packet arrives
 
@@ -849,9 +850,9 @@ class WebView:
 
 def serve(connect: str, web: str, duration_s: float | None, out: TextIO, system_id: int = 255,
           quiet: bool = False, sse_renew_s: float = SSE_RENEW_S, token_file: str | None = None,
-          names: Iterable[str] = ()) -> int:
+          names: Iterable[str] = (), signing_key_file: str | None = None) -> int:
     """The `aerodisp ground --web` entry: prints the bound URL, then (unless quiet) what it decodes."""
-    from aerodisp.mavlink import mavutil
+    from aerodisp.ground.link import open_link, print_listening
 
     try:
         host, port = parse_host_port(web)
@@ -863,22 +864,18 @@ def serve(connect: str, web: str, duration_s: float | None, out: TextIO, system_
     if not sse_renew_s > 0:
         print(f"aerodisp ground: --sse-renew-s {sse_renew_s}: must be > 0 s", file=sys.stderr)
         return 2
-    try:
-        conn = mavutil.mavlink_connection(connect, source_system=system_id, source_component=190)
-    except Exception as e:  # pymavlink raises whatever the OS or its URL parser raises
-        print(f"aerodisp ground: cannot open {connect!r}: {e}", file=sys.stderr)
+    link = open_link(connect, system_id, signing_key_file)
+    if link is None:
         return 2
-    view = WebView(conn, None if quiet else out, sse_renew_s=sse_renew_s,
-                   guard=WebGuard(token, names, log=sys.stderr))
+    view = WebView(link.conn, None if quiet else out, sse_renew_s=sse_renew_s,
+                   guard=WebGuard(token, names, log=sys.stderr), mav=link.mav)
     try:
         try:
             url = view.start_http(host, port)
         except OSError as e:
             print(f"aerodisp ground: cannot serve the web view on {web!r}: {e}", file=sys.stderr)
             return 2
-        sock = getattr(conn, "port", None)
-        if hasattr(sock, "getsockname"):
-            print(f"listening on {connect} (udp port {sock.getsockname()[1]})", file=out, flush=True)
+        print_listening(link, connect, out)
         print(f"web view at {url}", file=out, flush=True)
         if token is not None:
             print(f"log in at {url}login with the token in {token_file} (scripts: Authorization: Bearer)",
@@ -889,6 +886,6 @@ def serve(connect: str, web: str, duration_s: float | None, out: TextIO, system_
             pass
     finally:
         view.close()
-        conn.close()
+        link.close()
     print(f"summaries: {view.decoder.summaries} ({view.decoder.partial_summaries} partial)", file=out, flush=True)
     return 0

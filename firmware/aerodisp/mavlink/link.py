@@ -73,27 +73,6 @@ class _LinkFile:
         self._link._tx(bytes(buf))
 
 
-class _Encoder(mavlink2.MAVLink):
-    """A pymavlink encoder that several threads may send with. Every encoder of a link shares one
-    send lock and, when signing, one timestamp clock: two encoders may speak for the same component
-    (the companion's own and the downlink's), and a receiver drops a signed frame whose timestamp
-    is not above the last one of its (link, system, component)."""
-
-    def __init__(self, file, src_system: int, src_component: int, lock: threading.Lock,
-                 clock: signing.SigningClock | None, key: bytes | None):
-        super().__init__(file, src_system, src_component)
-        self._send_lock = lock
-        self._clock = clock
-        if key is not None:
-            signing.sign_outgoing(self, key)
-
-    def send(self, mavmsg, force_mavlink1: bool = False) -> None:
-        with self._send_lock:
-            if self._clock is not None:
-                self.signing.timestamp = self._clock.next()
-            super().send(mavmsg, force_mavlink1=force_mavlink1)
-
-
 class AutopilotLink:
     def __init__(self, cfg: MavlinkConfig, on_record: Callable[[Any], None] | None = None,
                  signing_key: bytes | None = None):
@@ -113,7 +92,7 @@ class AutopilotLink:
         self.rates = RateMeter()
         self.requester = StreamRequester(cfg.streams_hz())
         self._lock = threading.Lock()
-        self._encoders: list[_Encoder] = []
+        self._encoders: list[signing.SharedEncoder] = []
         self.autopilot_sysid: int | None = None
         self.autopilot_compid = mavlink2.MAV_COMP_ID_AUTOPILOT1
         self._mav = self.encoder(cfg.companion_component)
@@ -154,7 +133,8 @@ class AutopilotLink:
     def encoder(self, component_id: int) -> mavlink2.MAVLink:
         with self._lock:
             src = self.autopilot_sysid if self.autopilot_sysid is not None else self.cfg.source_system
-            enc = _Encoder(_LinkFile(self), src, component_id, self._send_lock, self._clock, self.signing_key)
+            enc = signing.SharedEncoder(_LinkFile(self), src, component_id, self._send_lock, self._clock,
+                                         self.signing_key)
             self._encoders.append(enc)
         return enc
 

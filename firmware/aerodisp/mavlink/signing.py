@@ -105,6 +105,27 @@ def sign_outgoing(mav: mavlink2.MAVLink, key: bytes, link_id: int = 0) -> None:
     mav.signing.timestamp = timestamp_now()
 
 
+class SharedEncoder(mavlink2.MAVLink):
+    """A pymavlink encoder that several threads may send with. Every encoder of a link shares one
+    send lock and, when signing, one timestamp clock: two encoders may speak for the same component
+    (the companion's own and the downlink's), and a receiver drops a signed frame whose timestamp
+    is not above the last one of its (link, system, component)."""
+
+    def __init__(self, file, src_system: int, src_component: int, lock: threading.Lock,
+                 clock: SigningClock | None, key: bytes | None):
+        super().__init__(file, src_system, src_component)
+        self._send_lock = lock
+        self._clock = clock
+        if key is not None:
+            sign_outgoing(self, key)
+
+    def send(self, mavmsg, force_mavlink1: bool = False) -> None:
+        with self._send_lock:
+            if self._clock is not None:
+                self.signing.timestamp = self._clock.next()
+            super().send(mavmsg, force_mavlink1=force_mavlink1)
+
+
 class SigningMAVLink(mavlink2.MAVLink):
     """A pymavlink decoder that checks signatures in the safe order and counts the outcomes.
     Unsigned and badly signed frames still decode (`get_signed()` False): which messages must be
