@@ -117,6 +117,42 @@ def encode_json(obj: Any) -> bytes:
     return orjson.dumps(obj, default=_json_default, option=orjson.OPT_SERIALIZE_NUMPY)
 
 
+_MAX_DEPTH = 32  # deeper than any catalogue record: a value nested further is a cycle or not ours
+
+
+def encode_json_lenient(obj: Any) -> tuple[bytes | None, list[tuple[str, str]]]:
+    """For a record encode_json refused (orjson raises on one bad value: an int past 64 bits, a str
+    with surrogates, an object it does not know): the same JSON with each value it cannot encode
+    written as null, and (path, why) of each such value, e.g. ("telemetry.utc_ns", "Integer exceeds
+    64-bit range"); list items are named "targets[].x_mm" (one name per field, not per item).
+    (None, [...]) if even that cannot be encoded. Slow (one orjson call per value): only for the
+    records that need it."""
+    bad: list[tuple[str, str]] = []
+    plain = _encodable(obj, "", bad, 0)
+    try:
+        return orjson.dumps(plain, default=_json_default, option=orjson.OPT_SERIALIZE_NUMPY), bad
+    except TypeError as e:
+        return None, [*bad, ("", str(e))]
+
+
+def _encodable(v: Any, path: str, bad: list[tuple[str, str]], depth: int) -> Any:
+    """v as plain JSON values, each one orjson refuses replaced by None (and named in bad)."""
+    if depth > _MAX_DEPTH:
+        bad.append((path, "nested too deep"))
+        return None
+    if dataclasses.is_dataclass(v) and not isinstance(v, type):
+        return {f.name: _encodable(getattr(v, f.name), f"{path}.{f.name}" if path else f.name, bad, depth + 1)
+                for f in dataclasses.fields(v)}
+    if isinstance(v, list | tuple):
+        return [_encodable(x, f"{path}[]", bad, depth + 1) for x in v]
+    try:
+        orjson.dumps(v, default=_json_default, option=orjson.OPT_SERIALIZE_NUMPY)
+    except TypeError as e:
+        bad.append((path, str(e).splitlines()[0] if str(e) else type(e).__name__))
+        return None
+    return v
+
+
 def decode_json(cls, data: bytes | str):
     return from_dict(cls, orjson.loads(data))
 

@@ -19,16 +19,22 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def _process(args: argparse.Namespace) -> int:
     from aerodisp.analysis.report import write_report
-    from aerodisp.analysis.series import SeriesError, load
+    from aerodisp.analysis.series import SeriesError, read
 
     src = Path(args.input)
     try:
-        series = load(src)
+        loaded = read(src)
     except SeriesError as e:
         print(f"aerodisp process: {e}", file=sys.stderr)
         return 2
+    cov = loaded.coverage
+    for w in cov.warnings:
+        print(f"aerodisp process: warning: {w}", file=sys.stderr)
     out = Path(args.out) if args.out else src.with_name(src.name.removesuffix(".csv") + "-report")
-    results = write_report(series, out, str(src), plots=not args.no_plots)
+    results = write_report(loaded.series, out, str(src), plots=not args.no_plots, coverage=cov)
+    print(f"frames: {cov.captured_frames} of {cov.expected_frames} expected over the span have a measurement "
+          f"record ({cov.fraction:.1%}), {cov.missing_frames} missing" + (f"; {len(cov.warnings)} warning(s)"
+                                                                           if cov.warnings else ""))
     for r in results:
         for a in r.axes:
             extra = f" damping {a.damping:.4f} ({a.bursts} bursts)" if a.damping is not None else ""

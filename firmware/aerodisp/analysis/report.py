@@ -7,7 +7,9 @@ frequency and damping ratio) and the bursts are averaged, as the report averaged
 The report's own Morlet-wavelet ridge method runs beside it for comparison: on short, strongly
 damped bursts its ridge is biased low in frequency by the wavelet's time spread, which the direct
 fit does not suffer. When ground truth is present (simulated
-rig), the RMSE after removing a constant offset.
+rig), the RMSE after removing a constant offset. Coverage is analysis.coverage's (valid samples of the
+frames the camera delivered or should have delivered over the span); when anything is missing, the
+report and results.json say so in their warnings.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import numpy as np
 from scipy.signal import find_peaks, hilbert, welch
 
 from aerodisp.analysis import identify
+from aerodisp.analysis.coverage import Coverage
 from aerodisp.analysis.series import AXES, Series
 
 MIN_SAMPLES = 32
@@ -33,7 +36,7 @@ DECAY_DROP = 0.5  # envelope falling below this fraction of its burst peak marks
 class AxisResult:
     axis: str
     samples: int
-    coverage: float  # valid fraction of the frames
+    coverage: float  # valid samples / frames expected over the span (analysis.coverage)
     rms_mm: float | None = None
     amp_mm: float | None = None  # zero-to-peak (sine fit, or the largest burst)
     freq_hz: float | None = None
@@ -112,12 +115,14 @@ def identify_axis(t: np.ndarray, y: np.ndarray, n_frames: int, name: str) -> Axi
     return r
 
 
-def analyse(s: Series) -> TargetResult:
+def analyse(s: Series, expected_frames: int | None = None) -> TargetResult:
+    """expected_frames: the frames over the span (Coverage.expected_frames); without it, the series' own
+    samples (valid or not) are the frames."""
     n = len(s.t_s)
     res = TargetResult(s.target, round(s.fs_hz, 3), float(s.t_s[-1] - s.t_s[0]) if n else 0.0)
     for k, name in enumerate(AXES):
         t, y = s.axis(k)
-        ar = identify_axis(t, y, n, name)
+        ar = identify_axis(t, y, max(expected_frames or 0, n) if expected_frames else n, name)
         if s.truth_mm is not None and len(y) >= 2:
             ok = np.isfinite(s.xyz_mm[:, k]) & np.isfinite(s.truth_mm[:, k])
             err = s.xyz_mm[ok, k] - s.truth_mm[ok, k]
@@ -177,6 +182,11 @@ def _plots(s: Series, res: TargetResult, out: Path) -> list[Path]:
     return paths
 
 
+def _coverage_line(c: Coverage) -> str:
+    return (f"Frames: {c.captured_frames} of {c.expected_frames} expected over the span have a measurement record "
+            f"({c.fraction:.1%}); {c.missing_frames} missing.")
+
+
 def _table(results: list[TargetResult]) -> list[list[str]]:
     def f(v, fmt):
         return "-" if v is None else format(v, fmt)
@@ -190,19 +200,29 @@ def _table(results: list[TargetResult]) -> list[list[str]]:
     return rows
 
 
-def write_report(series: dict[str, Series], out: Path, source: str, plots: bool = True) -> list[TargetResult]:
+def write_report(series: dict[str, Series], out: Path, source: str, plots: bool = True,
+                 coverage: Coverage | None = None) -> list[TargetResult]:
     out.mkdir(parents=True, exist_ok=True)
-    results = [analyse(s) for s in series.values()]
-    (out / "results.json").write_text(json.dumps({"source": source, "targets": [asdict(r) for r in results]},
-                                                 indent=2) + "\n")
+    expected = coverage.expected_frames if coverage else None
+    results = [analyse(s, expected) for s in series.values()]
+    doc = {"source": source, "targets": [asdict(r) for r in results]}
+    if coverage is not None:
+        doc["coverage"] = coverage.to_dict()
+        doc["warnings"] = list(coverage.warnings)
+    (out / "results.json").write_text(json.dumps(doc, indent=2) + "\n")
     images = [p for s, r in zip(series.values(), results, strict=True) for p in (_plots(s, r, out) if plots else [])]
     rows = _table(results)
-    md = [f"# aerodisp report\n\nSource: `{source}`\n", "| " + " | ".join(rows[0]) + " |",
-          "|" + "---|" * len(rows[0])]
+    warnings = coverage.warnings if coverage else []
+    md = [f"# aerodisp report\n\nSource: `{source}`\n"]
+    if coverage is not None:
+        md += [_coverage_line(coverage), ""]
+        md += [f"**Warning:** {w}" + "  " for w in warnings] + ([""] if warnings else [])
+    md += ["| " + " | ".join(rows[0]) + " |", "|" + "---|" * len(rows[0])]
     md += ["| " + " | ".join(r) + " |" for r in rows[1:]]
     md += ["", "Frequencies: interpolated PSD peak refined by a sine fit; free decays: Morlet-wavelet ridge "
                "(damped frequency from the phase slope, damping from the log-amplitude slope), averaged over bursts. "
-               "Amplitudes are zero-to-peak. RMSE after removing a constant offset.", ""]
+               "Amplitudes are zero-to-peak. RMSE after removing a constant offset."
+               + (f" Coverage: {coverage.definition}." if coverage else ""), ""]
     md += [f"![{p.stem}]({p.name})" for p in images]
     (out / "report.md").write_text("\n".join(md) + "\n")
     cells = "".join("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in r) + "</tr>" for r in rows[1:])
@@ -213,6 +233,11 @@ def write_report(series: dict[str, Series], out: Path, source: str, plots: bool 
     (out / "report.html").write_text(
         f"<!doctype html><meta charset=utf-8><title>aerodisp report</title><style>body{{font:14px sans-serif;"
         f"margin:2em}}table{{border-collapse:collapse}}td,th{{border:1px solid #ccc;padding:3px 8px}}"
-        f"img{{max-width:100%}}</style><h1>aerodisp report</h1><p>Source: <code>{html.escape(source)}</code></p>"
-        f"<table><tr>{head}</tr>{cells}</table>{imgs}\n")
+        f"img{{max-width:100%}}.warn{{background:#fff3cd;border:1px solid #e0b000;padding:4px 8px}}</style>"
+        f"<h1>aerodisp report</h1><p>Source: <code>{html.escape(source)}</code></p>"
+        + (f"<p>{html.escape(_coverage_line(coverage))}</p>" if coverage else "")
+        + "".join(f'<p class="warn"><b>Warning:</b> {html.escape(w)}</p>' for w in warnings)
+        + f"<table><tr>{head}</tr>{cells}</table>"
+        + (f"<p><small>Coverage: {html.escape(coverage.definition)}.</small></p>" if coverage else "")
+        + f"{imgs}\n")
     return results

@@ -2,7 +2,8 @@
 
 A `Series` is one ROI target's 3C displacement on the frame timeline: t_s (seconds, the host
 monotonic clock) and x/y/z in mm with NaN where an axis was not measured (NaN lives only here,
-inside the analysis, never in a record or a CSV).
+inside the analysis, never in a record or a CSV). Reading also counts the frames behind the series,
+for the coverage (analysis.coverage, the one definition of it).
 """
 
 from __future__ import annotations
@@ -13,6 +14,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from aerodisp.analysis.coverage import Coverage, Frames, count
+from aerodisp.config import ConfigError
 
 AXES = ("x", "y", "z")
 
@@ -88,42 +92,146 @@ def read_truth_csv(path: Path, series: dict[str, Series]) -> None:
         s.truth_mm = vals - first
 
 
-def _log_files(path: Path) -> list[Path]:
+@dataclass
+class Loaded:
+    """The series, and how much of the recording they cover (analysis.coverage)."""
+
+    series: dict[str, Series]
+    coverage: Coverage
+
+
+def _csv_frames(path: Path) -> Frames:
+    """The frames of a displacement CSV (one per distinct t_s; its seq column when it has one)."""
+    frames = set()
+    with path.open(newline="") as f:
+        for r in csv.DictReader(f):
+            seq = r.get("seq") or ""
+            frames.add((round(float(r["t_s"]) * 1e9), int(seq) if seq.strip().lstrip("-").isdigit() else None))
+    return Frames(path.name, sorted(frames))
+
+
+def _groups(path: Path) -> list[tuple[str, Path | None, list[Path]]]:
+    """(name, segment folder or None, files) for every segment and loose .mcap file under path. A file
+    in a segment folder that its manifest does not list is a recording of its own (its frames are not
+    the segment's: its time must not stretch the segment's span)."""
+    from aerodisp.logbook import manifest as mf
+
     if path.is_file():
-        return [path]
-    files = sorted(path.rglob("*.mcap"))
-    if not files:
+        seg = path.parent if (path.parent / mf.MANIFEST).exists() else None
+        return [(path.name if seg else str(path), seg, [path])]
+    segs = sorted({m.parent for m in path.rglob(mf.MANIFEST)})
+    in_segs = set(segs)
+    loose = [f for f in sorted(path.rglob("*.mcap")) if f.parent not in in_segs]
+    groups: list[tuple[str, Path | None, list[Path]]] = []
+    for seg in segs:
+        try:
+            listed = [f.name for f in mf.load(seg).files]
+        except ConfigError:
+            listed = []
+        groups.append((seg.name, seg, [seg / n for n in listed if (seg / n).exists()]))
+        loose += [f for f in sorted(seg.glob("*.mcap")) if f.name not in listed]
+    if not groups and not loose:
         raise SeriesError(f"{path}: no .mcap files")
-    return files
+    return groups + [(str(f), None, [f]) for f in loose]
 
 
-def read_logs(path: Path) -> dict[str, Series]:
-    """Measurement (and, on the simulated rig, truth) records from a segment folder or .mcap file,
-    through the logbook's tolerant scanner: an unrepaired or damaged file still gives every intact
-    chunk."""
+class _Reader:
+    """Collects one group's records from the scanner's callback."""
+
+    def __init__(self, per_target: dict, truth: dict, times: dict, frames: Frames) -> None:
+        self.per_target, self.truth, self.times, self.g = per_target, truth, times, frames
+        self.seen: set[tuple[int, int | None]] = set()
+        self.unreadable = 0
+
+    def __call__(self, _schema, channel, msg) -> None:
+        topic = channel.topic
+        if topic not in ("/aerodisp/measurement", "/sim/truth", "/health"):
+            return
+        try:
+            m = json.loads(msg.data)
+            t_ns = int(m["t_mono_ns"])
+            if topic == "/aerodisp/measurement":
+                self._measurement(m, t_ns)
+            elif topic == "/health":
+                self.g.health.append((t_ns, int(m.get("drops") or 0)))
+            else:
+                for t in m["targets"]:
+                    self.truth.setdefault(t["name"], {})[t_ns] = (t["x_mm"], t["y_mm"], t["z_mm"])
+        except (ValueError, KeyError, TypeError):  # intact chunk, record not ours: counted, never fatal
+            self.unreadable += 1
+
+    def _measurement(self, m: dict, t_ns: int) -> None:
+        seq = m.get("seq")
+        key = (t_ns, seq if isinstance(seq, int) else None)
+        self.g.frames.append(key)
+        if key in self.seen:  # the same record twice (a chunk stored twice): one sample
+            return
+        self.seen.add(key)
+        for t in m["targets"]:
+            xyz = tuple(np.nan if t.get(k) is None else float(t[k]) for k in ("x_mm", "y_mm", "z_mm"))
+            self.per_target.setdefault(t["name"], []).append((t_ns / 1e9, *xyz))
+            self.times.setdefault(t["name"], []).append(t_ns)
+
+
+def _damage(g: Frames, seg: Path | None, files: list[Path], reports: dict, single: bool) -> None:
+    """What the logbook's checks say is damaged or lost in this group: warnings, and the lost time spans."""
+    from aerodisp.logbook.inspect import RECORDING, WHOLE, file_info, segment_info
+
+    bounds: list[int] = []
+    if seg is not None:
+        si = segment_info(seg, scans=reports)
+        infos = [f for f in si.files if f.path in files] if single else si.files
+        g.problems += [si.error] if si.error else []
+        g.problems += si.notes
+        m = si.manifest
+        bounds += [t for t in ((m.start_t_mono_ns, m.stop_t_mono_ns) if m else ()) if t is not None]
+    else:
+        infos = [file_info(f, report=reports[f]) for f in files if f in reports]
+        if (files[0].parent / "manifest.json").exists():
+            g.problems.append("not listed in its segment's manifest: read as a recording of its own")
+    for fi in infos:
+        if fi.state not in (WHOLE, RECORDING):
+            g.problems += [f"{fi.path.name} {fi.state}: {p}" for p in fi.problems]
+        g.problems += [f"{fi.path.name}: {n}" for n in fi.notes if n.startswith("before its repair")]
+        g.lost += [(x.t_start_ns, x.t_end_ns) for x in (*fi.lost, *fi.repaired_lost) if x.in_data]
+        e = fi.entry  # what the recorder wrote, and what repair recorded as lost: where a lost span may reach
+        kept = [t for x in fi.repaired_lost for t in (x.t_start_ns, x.t_end_ns)]
+        bounds += [t for t in (fi.t_first_ns, fi.t_last_ns, *((e.t_first_ns, e.t_last_ns) if e else ()), *kept)
+                   if isinstance(t, int)]
+    bounds += [t for t, _ in g.frames]
+    if bounds:  # a damaged chunk's own header gives its times: never let one stretch the span past the data
+        lo, hi = min(bounds), max(bounds)
+        g.lost = [(a if a is None else min(max(a, lo), hi), b if b is None else min(max(b, lo), hi)) for a, b in g.lost]
+
+
+def read_logs(path: Path) -> Loaded:
+    """Measurement (and, on the simulated rig, truth) records from a segment folder, a folder of
+    segments or an .mcap file, through the logbook's tolerant scanner: an unrepaired or damaged file
+    still gives every intact chunk, and what is damaged or lost becomes the coverage's warnings."""
     from aerodisp.logbook.scan import LogFormatError, scan
 
     per_target: dict[str, list[tuple[float, float, float, float]]] = {}
     truth: dict[str, dict[int, tuple[float, float, float]]] = {}
     times: dict[str, list[int]] = {}
-
-    def on_message(_schema, channel, msg) -> None:
-        if channel.topic == "/aerodisp/measurement":
-            m = json.loads(msg.data)
-            for t in m["targets"]:
-                per_target.setdefault(t["name"], []).append(
-                    (m["t_mono_ns"] / 1e9, *(np.nan if t[k] is None else t[k] for k in ("x_mm", "y_mm", "z_mm"))))
-                times.setdefault(t["name"], []).append(m["t_mono_ns"])
-        elif channel.topic == "/sim/truth":
-            m = json.loads(msg.data)
-            for t in m["targets"]:
-                truth.setdefault(t["name"], {})[m["t_mono_ns"]] = (t["x_mm"], t["y_mm"], t["z_mm"])
-
-    for fpath in _log_files(path):
-        try:
-            scan(fpath, on_message)
-        except LogFormatError as e:
-            raise SeriesError(str(e)) from None
+    groups = _groups(path)
+    single = path.is_file()
+    frames: list[Frames] = []
+    for name, seg, files in groups:
+        g = Frames(name)
+        reader = _Reader(per_target, truth, times, g)
+        reports = {}
+        for fpath in files:
+            try:
+                reports[fpath] = scan(fpath, reader, require_magic=False)
+            except LogFormatError as e:
+                if single and seg is None:
+                    raise SeriesError(str(e)) from None
+                if seg is None:
+                    g.problems.append(str(e))
+        _damage(g, seg, files, reports, single)
+        if reader.unreadable:
+            g.problems.append(f"{reader.unreadable} records unreadable (not valid JSON of their type): skipped")
+        frames.append(g)
     if not per_target:
         raise SeriesError(f"{path}: no measurement records")
     out = {}
@@ -140,10 +248,11 @@ def read_logs(path: Path) -> dict[str, Series]:
             if ok.any():
                 s.truth_mm = tv - tv[ok][0]
         out[name] = s
-    return out
+    return Loaded(out, count(frames))
 
 
-def load(path: str | Path) -> dict[str, Series]:
+def read(path: str | Path) -> Loaded:
+    """The series of a CSV or of logs, with their coverage."""
     p = Path(path)
     if not p.exists():
         raise SeriesError(f"{p}: no such file or folder")
@@ -152,5 +261,9 @@ def load(path: str | Path) -> dict[str, Series]:
         truth = p.parent / "truth.csv"
         if truth.exists():
             read_truth_csv(truth, series)
-        return series
+        return Loaded(series, count([_csv_frames(p)]))
     return read_logs(p)
+
+
+def load(path: str | Path) -> dict[str, Series]:
+    return read(path).series

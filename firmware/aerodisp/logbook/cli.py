@@ -29,6 +29,10 @@ def _gaps_text(gaps: list[tuple[int, int]]) -> str:
     return f"{len(gaps)} gap(s), longest {worst:.2f} s"
 
 
+_SHALLOW = "sizes, footers, indexes checked; --deep reads every CRC"
+_DEEP = "every chunk's CRC and each file's CRC-32 checked"
+
+
 def _cmd_list(a) -> int:
     from aerodisp.logbook.inspect import segment_info
     from aerodisp.logbook.paths import segments
@@ -37,95 +41,131 @@ def _cmd_list(a) -> int:
     if not segs:
         print(f"{a.path}: no segments")
         return 0
-    print(f"{'segment':28} {'status':9} {'duration':>9} {'size':>10} {'files':>5} {'chan':>4} {'messages':>9}  gaps")
+    print(f"{'segment':28} {'status':10} {'duration':>9} {'size':>10} {'files':>5} {'chan':>4} {'messages':>9}  "
+          f"gaps; damage and losses ({_DEEP if a.deep else _SHALLOW})")
     for seg in segs:
-        s = segment_info(seg, a.gap_s)
-        status = s.manifest.status if s.manifest else "?"
-        print(f"{seg.name:28} {status:9} {s.duration_s:8.1f}s {_fmt_bytes(s.size_bytes):>10} {len(s.files):5d} "
-              f"{len(s.counts):4d} {sum(s.counts.values()):9d}  {_gaps_text(s.gaps)}"
-              + (f"  ({s.error})" if s.error else ""))
+        s = segment_info(seg, a.gap_s, a.deep)
+        print(f"{seg.name:28} {s.status:10} {s.duration_s:8.1f}s {_fmt_bytes(s.size_bytes):>10} {len(s.files):5d} "
+              f"{len(s.counts):4d} {sum(s.counts.values()):9d}  " + "; ".join([_gaps_text(s.gaps), *s.brief()]))
     return 0
 
 
-def _print_file(fi) -> None:
+def _print_file(fi, repair_path: str) -> None:
+    from aerodisp.logbook.inspect import advice
+
     span = f"{(fi.t_last_ns - fi.t_first_ns) / 1e9:.2f} s" if fi.t_first_ns is not None else "empty"
-    state = "indexed" if fi.indexed else "NOT indexed (unfinished: run `aerodisp logs repair`)"
-    print(f"  {fi.path.name}: {_fmt_bytes(fi.size_bytes)}, {fi.chunks} chunks, {fi.messages} messages over {span}, "
-          f"{state}")
-    for lost in fi.lost:
-        print(f"    lost {lost.length_bytes} bytes at offset {lost.offset}: {lost.reason}" + _span(lost))
-    if fi.torn_at is not None:
-        print(f"    torn end at byte {fi.torn_at} of {fi.size_bytes}: recovered everything before it")
+    state = "indexed" if fi.indexed else "NOT indexed"
+    head = "" if fi.whole else f"{fi.state.upper()}: "
+    readable = f" ({fi.readable} readable)" if fi.readable is not None and fi.readable != fi.messages else ""
+    print(f"  {fi.path.name}: {head}{_fmt_bytes(fi.size_bytes)}, {fi.chunks} chunks, {fi.messages} messages{readable} "
+          f"over {span}, {state}")
+    for line in fi.problems:
+        print(f"    {line}")
+    for line in fi.notes:
+        print(f"    note: {line}")
     for g0, g1 in fi.gaps:
         print(f"    gap: no data for {(g1 - g0) / 1e9:.2f} s from t={g0 / 1e9:.3f}")
+    tip = advice(fi, repair_path)
+    if tip:
+        print(f"    {tip}")
 
 
-def _span(lost) -> str:
-    if lost.t_start_ns is None:
-        return ""
-    t1 = f"{lost.t_end_ns / 1e9:.3f}" if lost.t_end_ns else "?"
-    return f", t={lost.t_start_ns / 1e9:.3f}..{t1} s"
+def _segment_of(p: Path) -> Path | None:
+    from aerodisp.logbook import manifest as mf
+
+    return p.parent if (p.parent / mf.MANIFEST).exists() else None
+
+
+def _file_info(p: Path, gap_s: float, deep: bool):
+    """The file with its manifest entry when it is in a segment; else on its own (LogFormatError for
+    a path that is no MCAP file)."""
+    from aerodisp.logbook.inspect import file_in_segment, file_info
+    from aerodisp.logbook.scan import check_path
+
+    if not p.exists():
+        check_path(p)
+    fi = file_in_segment(p, gap_s, deep) if _segment_of(p) else None
+    return fi if fi is not None else file_info(p, gap_s, deep)
 
 
 def _cmd_info(a) -> int:
     from aerodisp.logbook import manifest as mf
-    from aerodisp.logbook.inspect import file_info, segment_info
+    from aerodisp.logbook.inspect import segment_info
 
     p = Path(a.path)
+    checked = _DEEP if a.deep else _SHALLOW
     if p.is_file() or not p.exists():
-        from aerodisp.logbook.scan import check_path
-
-        check_path(p)
-        fi = file_info(p, a.gap_s)
-        print(f"{p}:")
-        _print_file(fi)
+        fi = _file_info(p, a.gap_s, a.deep)
+        print(f"{p}: {fi.state} ({checked})")
+        _print_file(fi, str(p))
         for topic, n in sorted(fi.counts.items()):
             print(f"    {topic:34} {n:8d}")
         return 0
     from aerodisp.logbook.paths import segments
 
     for seg in segments(p):
-        s = segment_info(seg, a.gap_s)
+        s = segment_info(seg, a.gap_s, a.deep)
         m = s.manifest or mf.Manifest(name=seg.name, status="?")
-        print(f"{seg.name}: {m.status}, {s.duration_s:.1f} s, {_fmt_bytes(s.size_bytes)}, started: {m.reason_started}, "
-              f"stopped: {m.reason_stopped or '-'}, {_gaps_text(s.gaps)}")
+        print(f"{seg.name}: {s.status}, {s.duration_s:.1f} s, {_fmt_bytes(s.size_bytes)}, started: {m.reason_started}, "
+              f"stopped: {m.reason_stopped or '-'}, {_gaps_text(s.gaps)} ({checked})")
+        if s.error:
+            print(f"  {s.error}")
+        for line in s.notes:
+            print(f"  note: {line}")
         for fi in s.files:
-            _print_file(fi)
+            _print_file(fi, str(seg))
+        if s.unfinished and not any(f.action != "keep" for f in s.files):
+            print(f"  repair: `aerodisp logs repair {seg}` marks it finished (its files are whole)")
         for topic, n in sorted(s.counts.items()):
             rate = n / s.duration_s if s.duration_s > 0 else 0.0
             print(f"    {topic:34} {n:8d}  {rate:7.1f}/s")
     return 0
 
 
+def _verified(fi, label: str) -> bool:
+    """Print one file's verdict; True when it is whole."""
+    from aerodisp.logbook.inspect import RECORDING, advice
+
+    ok = fi.whole or fi.state == RECORDING
+    state = "OK" if fi.whole else fi.state.upper()
+    readable = f" ({fi.readable} readable)" if fi.readable is not None and fi.readable != fi.messages else ""
+    print(f"{label}: {state}: {fi.chunks} chunks, {fi.messages} messages{readable}"
+          + (", every CRC good" if fi.whole else ""))
+    for line in fi.problems:
+        print(f"  {line}")
+    for line in fi.notes:
+        print(f"  note: {line}")
+    tip = advice(fi, str(_segment_of(fi.path) or fi.path))
+    if tip:
+        print(f"  {tip}")
+    return ok
+
+
 def _cmd_verify(a) -> int:
     from aerodisp.logbook import manifest as mf
-    from aerodisp.logbook.digests import file_digests
+    from aerodisp.logbook.inspect import file_info, segment_info
     from aerodisp.logbook.paths import log_files
-    from aerodisp.logbook.scan import scan
 
+    p = Path(a.path)
     bad = 0
-    for f in log_files(Path(a.path)):
-        rep = scan(f)
-        problems = [f"lost chunk at offset {x.offset} ({x.length_bytes} bytes): {x.reason}{_span(x)}" for x in rep.lost]
-        if rep.torn_at is not None:
-            problems.append(f"torn end at byte {rep.torn_at} of {rep.size_bytes} (no footer)")
-        if rep.orphan_messages:
-            problems.append(f"{rep.orphan_messages} messages of channels whose definition was lost")
-        try:
-            entry = {e.name: e for e in mf.load(f.parent).files}.get(f.name)
-        except ConfigError:
-            entry = None
-        if entry and (entry.crc32 or entry.sha256):
-            crc, sha = file_digests(f, sha256=bool(entry.sha256))
-            if entry.crc32 and crc != entry.crc32:
-                problems.append(f"crc32 {crc} differs from the manifest's {entry.crc32}")
-            if entry.sha256 and sha != entry.sha256:
-                problems.append("sha256 differs from the manifest")
-        state = "OK" if not problems else "DAMAGED"
-        print(f"{f}: {state}: {rep.chunks_ok} chunks with good CRC, {rep.messages} messages")
-        for p in problems:
-            print(f"  {p}")
-        bad += bool(problems)
+    if p.is_file() or not p.exists():
+        bad += not _verified(_file_info(p, 0.5, True), str(p))
+        return 1 if bad else 0
+    segs = [p] if (p / mf.MANIFEST).exists() else mf.segment_dirs(p)
+    if not segs:
+        for f in log_files(p):  # loose .mcap files without a manifest
+            bad += not _verified(file_info(f, deep=True), str(f))
+        return 1 if bad else 0
+    for seg in segs:
+        s = segment_info(seg, deep=True)
+        if s.error:
+            print(f"{seg}: {s.error}")
+            bad += 1
+        for line in s.notes:
+            print(f"{seg}: note: {line}")
+        bad += s.unfinished
+        for fi in s.files:
+            bad += not _verified(fi, str(fi.path))
     return 1 if bad else 0
 
 
@@ -147,15 +187,13 @@ def _cmd_export(a) -> int:
 
 def _cmd_repair(a) -> int:
     from aerodisp.config import LogbookConfig
-    from aerodisp.logbook.paths import segments
-    from aerodisp.logbook.repair import repair_unfinished
+    from aerodisp.logbook.repair import repair_path
 
-    segments(Path(a.path))  # the one-line error for a bad path
     cfg = LogbookConfig()
-    lines = repair_unfinished(Path(a.path), cfg.chunk_size_bytes, cfg.zstd_level, damaged=a.damaged)
-    for line in lines or ["nothing to repair"]:
+    out = repair_path(Path(a.path), cfg.chunk_size_bytes, cfg.zstd_level, deep=a.damaged)
+    for line in out.lines or ["nothing to repair"]:
         print(line)
-    return 0
+    return 1 if out.unresolved else 0
 
 
 def _cmd_serve(a) -> int:
@@ -202,20 +240,26 @@ def register(subparsers) -> None:
         q.set_defaults(func=_run, logs_func=fn)
         return q
 
-    q = add("list", _cmd_list, "segments with duration, size, channels, messages and gaps")
+    deep_help = "also read every chunk's CRC and each file's CRC-32 (reads every byte; default: sizes, footers, indexes)"
+    q = add("list", _cmd_list, "segments with status, duration, size, channels, messages, gaps and damage")
     q.add_argument("path", help="log directory")
     q.add_argument("--gap-s", type=float, default=0.5, help="report stretches without data longer than this")
-    q = add("info", _cmd_info, "one segment or file in detail")
+    q.add_argument("--deep", action="store_true", help=deep_help)
+    q = add("info", _cmd_info, "one segment or file in detail: damage, lost spans, what repair will do")
     q.add_argument("path", help="segment folder, .mcap file or log directory")
     q.add_argument("--gap-s", type=float, default=0.5)
-    q = add("verify", _cmd_verify, "check every chunk's CRC, the file's CRC-32 (and sha256 once served) against the manifest; report lost spans")
+    q.add_argument("--deep", action="store_true", help=deep_help)
+    q = add("verify", _cmd_verify, "check every chunk's CRC and each file's CRC-32 against the manifest; report "
+                                   "lost spans; exit 1 when anything is damaged or missing")
     q.add_argument("path")
     q = add("export", _cmd_export, "measurement records to CSV (t_s,target,x_mm,y_mm,z_mm,valid,...)")
     q.add_argument("path")
     q.add_argument("-o", "--out", help="CSV file (default: stdout)")
-    q = add("repair", _cmd_repair, "rebuild unfinished files (the recorder also does this at start)")
-    q.add_argument("path", help="log directory")
-    q.add_argument("--damaged", action="store_true", help="also rebuild closed files that fail verification")
+    q = add("repair", _cmd_repair, "rebuild what `logs info` says needs it (the recorder repairs unfinished "
+                                   "files at start); exit 1 when something cannot be repaired")
+    q.add_argument("path", help="log directory, segment folder or .mcap file")
+    q.add_argument("--damaged", "--deep", action="store_true",
+                   help="check every CRC first (as `logs info --deep`) and rebuild what fails too")
     q = add("serve", _cmd_serve, "serve finished segments read-only over HTTP (Range supported)")
     q.add_argument("dir")
     q.add_argument("--port", type=int, default=8080)

@@ -6,10 +6,19 @@ size and the CRC-32 of their bytes once closed; the sha256 is added by `logs ser
 a finished file is asked for (offload.ensure_sha256), not computed in flight. The manifest is
 replaced atomically (write, fsync, rename, fsync dir), so a power cut leaves the old or the new
 one, never half of one.
+
+What the recorder could not write is counted here too (all optional: older manifests load):
+records_unwritable (per record type: no valid log time, or not encodable even field by field),
+fields_nulled ("Measurement.telemetry.utc_ns": records logged with that value as null, because it
+could not be encoded), queue_dropped (records and frames refused because the queue was full).
+While a recorder writes a segment it holds an exclusive flock on the segment folder (lock_segment),
+so tools can tell a live segment from one a crash left behind, and repair never touches it.
 """
 
 from __future__ import annotations
 
+import errno
+import fcntl
 import json
 import os
 import re
@@ -55,6 +64,9 @@ class Manifest:
     files: list[FileEntry] = field(default_factory=list)
     repair: dict[str, Any] = field(default_factory=dict)
     format: str = FORMAT
+    records_unwritable: dict[str, int] = field(default_factory=dict)
+    fields_nulled: dict[str, int] = field(default_factory=dict)
+    queue_dropped: dict[str, int] = field(default_factory=dict)
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), indent=1)
@@ -100,6 +112,41 @@ def load(seg_dir: Path) -> Manifest:
         return Manifest(files=files, **d)
     except TypeError as e:
         raise ConfigError(f"{p}: manifest has unexpected fields: {e}") from None
+
+
+def lock_segment(seg_dir: Path) -> int | None:
+    """Take the segment's exclusive lock (non-blocking); its fd, or None when another process holds it.
+    The kernel drops it when the process dies, so a crash never leaves a segment locked."""
+    fd = os.open(seg_dir, os.O_RDONLY | os.O_DIRECTORY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError as e:
+        os.close(fd)
+        if e.errno in (errno.EWOULDBLOCK, errno.EAGAIN):
+            return None
+        raise
+    return fd
+
+
+def unlock_segment(fd: int | None) -> None:
+    if fd is not None:
+        os.close(fd)  # closing the only descriptor releases the flock
+
+
+def is_live(seg_dir: Path) -> bool:
+    """True while a recorder (or a repair) holds the segment (probed with a shared lock, so two
+    readers never take each other for a recorder)."""
+    try:
+        fd = os.open(seg_dir, os.O_RDONLY | os.O_DIRECTORY)
+    except OSError:
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except OSError as e:
+        return e.errno in (errno.EWOULDBLOCK, errno.EAGAIN)
+    finally:
+        os.close(fd)
+    return False
 
 
 def segment_dirs(log_dir: Path) -> list[Path]:

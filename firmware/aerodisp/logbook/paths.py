@@ -7,6 +7,8 @@ from pathlib import Path
 from aerodisp.logbook import manifest as mf
 from aerodisp.logbook.scan import LogFormatError, check_path
 
+PARTIAL_SUFFIX = ".partial"  # an original kept beside its repaired file (repair), never deleted
+
 
 def segment_files(seg: Path) -> list[Path]:
     """The segment's log files in order (the manifest's, then any it does not list)."""
@@ -35,6 +37,7 @@ def log_files(path: Path) -> list[Path]:
 
 
 def segments(path: Path) -> list[Path]:
+    """The segment folders a path names: itself (a segment) or those under a log directory."""
     if not path.exists():
         raise LogFormatError(f"{path}: no such file or directory")
     if path.is_file():

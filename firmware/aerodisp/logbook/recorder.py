@@ -7,17 +7,25 @@ flush_interval_s closes the chunk in progress and fsyncs, so a power cut loses a
 that much. It also rotates files, watches free space and survives write errors (ENOSPC, EIO):
 the file is cut back to its last synced chunk and sealed, the segment is closed, the ground is
 told through on_event, and storage() reports ok=False so new segments are refused.
+
+A record is never dropped for one value it cannot encode (an int past 64 bits, a stray object):
+orjson refuses the record, and only then (the hot path is one orjson call) it is encoded value by
+value with each bad one as null; an Event names the field (the first time per record type and
+field in a segment, then at most every _REPEAT_S while it goes on), and the manifest counts it
+(fields_nulled). A record with no valid log time (t_mono_ns not an int in 0..2^64-1) cannot be
+placed in the file at all: it is counted (records_unwritable) and reported the same way.
 """
 
 from __future__ import annotations
 
 import errno
+import operator
 import os
 import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -48,6 +56,9 @@ _WAKE_FILL = 0.75  # the writer sleeps until the timed flush, or until a queue i
 _STOP = object()
 _FULL_ID = images.origin_frame_id(chs.FULL_FRAME_ID, 0, 0)
 _MIN_FREE_AFTER_ERROR = 16 * MB  # after a write error, restart only on a medium that clearly has room again
+_U64 = 2**64 - 1  # MCAP log times are u64 ns
+_REPEAT_S = 60.0  # a field that keeps failing is reported again at most this often
+_MANIFEST_REFRESH_S = 5.0  # counts of what could not be written reach the manifest this often while recording
 
 
 @dataclass
@@ -66,6 +77,11 @@ class _Segment:
     file_index: int = 0
     file_opened_s: float = 0.0
     closed_bytes: int = 0
+    lock_fd: int | None = None  # the segment folder's flock: held while recording (manifest.lock_segment)
+    dropped_at_start: tuple[int, int] = (0, 0)  # the recorder's queue-full counters when it started
+    told: dict[str, tuple[float, int]] = field(default_factory=dict)  # key -> (when reported, count then)
+    dirty: bool = False  # counts changed that the manifest does not have yet
+    saved_s: float = 0.0  # when the manifest was last saved
 
 
 class _Rate:
@@ -84,6 +100,18 @@ class _Rate:
             return False
         self.next_ns += self.period_ns
         return True
+
+
+def _as_int(v: Any) -> int | None:
+    try:
+        return operator.index(v)
+    except TypeError:
+        return None
+
+
+def _short(v: Any) -> str:
+    text = repr(v)
+    return text if len(text) <= 40 else text[:37] + "..."
 
 
 def _utc_iso() -> str:
@@ -122,6 +150,8 @@ class Recorder:
         self._dropped_idle = 0
         self._dropped_frames = 0
         self._rejected = 0
+        self._unwritable = 0
+        self._nulled = 0
         self._cpu_s = 0.0
         self._zstd_effective = 0
         self._img_specs: dict[str, chs.ChannelSpec] = {}
@@ -220,6 +250,8 @@ class Recorder:
             "dropped_frames": self._dropped_frames,
             "dropped_idle": self._dropped_idle,
             "rejected": self._rejected,
+            "records_unwritable": self._unwritable,
+            "fields_nulled": self._nulled,
             "queue_depth": len(self._q),
             "files": self._files,
             "errors": self._errors,
@@ -319,9 +351,72 @@ class Recorder:
         return False
 
     def _write_record(self, rec: Any) -> None:
-        f = self._seg.file
-        f.write(chs.RECORD_CHANNELS[type(rec)], rec.t_mono_ns, messages.encode_json(rec), getattr(rec, "seq", 0))
+        t = rec.t_mono_ns
+        seq = getattr(rec, "seq", 0)
+        if t.__class__ is not int or seq.__class__ is not int or not 0 <= t <= _U64:
+            self._write_odd_record(rec, t, seq)
+            return
+        try:
+            data = messages.encode_json(rec)
+        except TypeError:  # orjson refuses one of its values: write the rest
+            data = self._encode_leniently(rec)
+            if data is None:
+                return
+        self._seg.file.write(chs.RECORD_CHANNELS[type(rec)], t, data, seq)
         self._messages += 1
+
+    def _write_odd_record(self, rec: Any, t: Any, seq: Any) -> None:
+        """A record whose time or seq is not a plain int (a numpy int is fine; anything else, or a time
+        outside u64, gives it no place in the file)."""
+        t_ok = _as_int(t)
+        if t_ok is None or not 0 <= t_ok <= _U64:
+            self._count_unwritable(type(rec).__name__, f"t_mono_ns {_short(t)} is not a log time (0..2^64-1 ns)")
+            return
+        seq_ok = _as_int(seq)
+        try:
+            data = messages.encode_json(rec)
+        except TypeError:
+            data = self._encode_leniently(rec)
+            if data is None:
+                return
+        # MCAP's sequence is only an index: a seq that is no int leaves it 0 (the record has its own, or null)
+        self._seg.file.write(chs.RECORD_CHANNELS[type(rec)], t_ok, data, 0 if seq_ok is None else seq_ok)
+        self._messages += 1
+
+    def _encode_leniently(self, rec: Any) -> bytes | None:
+        data, bad = messages.encode_json_lenient(rec)
+        name = type(rec).__name__
+        if data is None:
+            self._count_unwritable(name, "; ".join(why for _, why in bad))
+            return None
+        for path, why in bad:
+            key = f"{name}.{path}"
+            m = self._seg.manifest
+            n = m.fields_nulled[key] = m.fields_nulled.get(key, 0) + 1
+            self._nulled += 1
+            self._tell(key, n, f"{key} cannot be encoded ({why}): logged as null")
+        return data
+
+    def _count_unwritable(self, name: str, why: str) -> None:
+        m = self._seg.manifest
+        n = m.records_unwritable[name] = m.records_unwritable.get(name, 0) + 1
+        self._unwritable += 1
+        self._tell(f"unwritable {name}", n, f"a {name} record cannot be written ({why}): not logged")
+
+    def _tell(self, key: str, n: int, text: str) -> None:
+        """Count it for the manifest, and tell the ground: the first time per key in a segment, then at
+        most every _REPEAT_S with how many more."""
+        seg = self._seg
+        now = time.monotonic()
+        seg.dirty = True
+        told = seg.told.get(key)
+        if told is None:
+            seg.told[key] = (now, n)
+            self._emit(messages.SEV_WARNING, f"logbook: {text} (reported once; counted in the manifest)")
+        elif now - told[0] >= _REPEAT_S:
+            seg.told[key] = (now, n)
+            self._emit(messages.SEV_WARNING, f"logbook: {text}: {n - told[1]} more in the last {now - told[0]:.0f} s "
+                                             f"({n} in this segment)")
 
     def _img_spec(self, topic: str, encoding: str) -> chs.ChannelSpec:
         spec = self._img_specs.get(topic)
@@ -344,6 +439,12 @@ class Recorder:
 
     def _write_frame(self, frame: Frame, meas: messages.Measurement) -> None:
         t, seq, rgb, depth = frame.t_mono_ns, frame.seq, frame.rgb, frame.depth_mm
+        if t.__class__ is not int or seq.__class__ is not int or not 0 <= t <= _U64:
+            t, seq = _as_int(t), _as_int(seq)
+            if t is None or not 0 <= t <= _U64:
+                self._count_unwritable("Frame", f"t_mono_ns {_short(frame.t_mono_ns)} is not a log time")
+                return
+            seq = seq or 0
         seen = [ts for ts in meas.targets if ts.u_px is not None and ts.v_px is not None]
         if seen:
             h, w = rgb.shape[:2]
@@ -387,9 +488,10 @@ class Recorder:
         name = f"{seq:04d}_{datetime.now(UTC):%Y%m%dT%H%M%SZ}"
         path = self.log_dir / name
         path.mkdir()
+        lock = mf.lock_segment(path)  # before the manifest exists: no reader looks at the folder yet
         m = mf.Manifest(name=name, reason_started=reason, start_t_mono_ns=now_ns(), start_utc=_utc_iso(),
                         boot_id=mf.boot_id(), software_version=__version__)
-        self._seg = _Segment(path, m)
+        self._seg = _Segment(path, m, lock_fd=lock, dropped_at_start=(self._dropped, self._dropped_frames))
         with self._state:
             self._recording, self._seg_name, self._seg_start_s = True, name, time.monotonic()
         self._rate_rgb.next_ns = self._rate_depth.next_ns = None
@@ -414,13 +516,33 @@ class Recorder:
         with self._state:
             self._recording, self._seg_name = False, None
         self._seg = None
+        try:
+            self._save_manifest(seg)
+        finally:
+            mf.unlock_segment(seg.lock_fd)
+
+    def _save_manifest(self, seg: _Segment) -> None:
+        """Save the manifest with the counts of what could not be written, as they are now."""
+        m = seg.manifest
+        records = self._dropped - seg.dropped_at_start[0]
+        frames = self._dropped_frames - seg.dropped_at_start[1]
+        m.queue_dropped = {"records": records, "frames": frames} if records or frames else {}
+        seg.dirty = False
+        seg.saved_s = time.monotonic()
         mf.save(seg.path, m)
+
+    def _counts_unsaved(self, seg: _Segment) -> bool:
+        if seg.dirty:
+            return True
+        d = seg.manifest.queue_dropped
+        drops = (self._dropped - seg.dropped_at_start[0], self._dropped_frames - seg.dropped_at_start[1])
+        return drops != (d.get("records", 0), d.get("frames", 0))
 
     def _open_file(self) -> None:
         seg = self._seg
         name = f"part-{seg.file_index:03d}.mcap"
         seg.manifest.files.append(mf.FileEntry(name))
-        mf.save(seg.path, seg.manifest)  # announce the file before it exists: repair finds it
+        self._save_manifest(seg)  # announce the file before it exists: repair finds it
         seg.file = LogFile(seg.path / name, self.cfg.chunk_size_bytes)
         seg.file_opened_s = time.monotonic()
         self._files += 1
@@ -440,7 +562,7 @@ class Recorder:
         seg.manifest.files[-1] = self._entry_of(f, mf.FILE_CLOSED, size, crc)
         self._written_bytes += size
         seg.file = None
-        mf.save(seg.path, seg.manifest)
+        self._save_manifest(seg)
 
     def _maybe_rotate(self, timed: bool) -> None:
         seg = self._seg
@@ -459,6 +581,8 @@ class Recorder:
         if seg is not None and seg.file is not None:
             seg.file.sync()
             self._maybe_rotate(True)
+            if now_s - seg.saved_s >= _MANIFEST_REFRESH_S and self._counts_unsaved(seg):
+                self._save_manifest(seg)
         self._check_space(now_s)
 
     # ---- storage guard and failures ----------------------------------------------------------
@@ -538,7 +662,7 @@ class Recorder:
             except OSError:
                 with self._state:  # manifest unwritable: it stays "recording"; the next start repairs
                     self._recording, self._seg_name = False, None
-                self._seg = None
+                self._seg = None  # _finish_segment released the lock on its way out
         self._emit(messages.SEV_CRITICAL, f"recording stopped: {why}; measuring continues", write=False)
 
     def _emit(self, severity: int, text: str, write: bool = True, last: bool = False) -> None:

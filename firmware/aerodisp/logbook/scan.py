@@ -4,7 +4,9 @@ mcap's own readers stop at the first damage (and make_reader returns nothing wit
 This walks the record framing (opcode u8, length u64, body), checks every chunk's CRC of its
 uncompressed data, skips a chunk that fails (reporting the time span it covered), re-finds the
 framing after garbage by searching for the next chunk that decodes with a valid CRC, and stops
-cleanly at a torn end. Record bodies are parsed with mcap's own record classes.
+cleanly at a torn end. Record bodies are parsed with mcap's own record classes; a record outside
+a chunk that does not parse is a lost span like a bad chunk. Whatever the bytes, scan() returns a
+report or raises LogFormatError (not an MCAP file at all), nothing else.
 """
 
 from __future__ import annotations
@@ -26,8 +28,12 @@ MAGIC = b"\x89MCAP0\r\n"
 _HDR = 9  # opcode u8 + length u64
 _FOOTER_LEN = _HDR + 20
 _OPCODES = {int(o) for o in Opcode}
+_OUTSIDE_CHUNKS = (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE)
+_DATA_END_LEN = _HDR + 4
 _COMPRESSIONS = (b"zstd", b"lz4", b"")
 _CHUNK_FIXED = 8 + 8 + 8 + 4 + 4  # times, uncompressed size, crc, compression string length
+_MAX_EXPANSION = 1024  # a chunk claiming to inflate more than this (and past 256 MiB) is damaged: never allocated
+_MIN_INFLATE_LIMIT = 256 * 1024 * 1024
 
 
 class LogFormatError(ValueError):
@@ -41,6 +47,7 @@ class LostSpan:
     t_start_ns: int | None
     t_end_ns: int | None
     reason: str
+    in_data: bool = True  # False: in the summary section (an index lost, no message)
 
 
 @dataclass
@@ -59,6 +66,8 @@ class ScanReport:
     lost: list[LostSpan] = field(default_factory=list)
     torn_at: int | None = None  # byte offset where the file stops mid-record / without footer
     good_end: int = 0  # end of the last intact record of the data section
+    chunks: list[tuple[int, int, int]] = field(default_factory=list)  # (offset, t_start_ns, t_end_ns), every chunk
+    footer_at: int | None = None  # offset of the footer record, when the walk reached one
 
     @property
     def damaged(self) -> bool:
@@ -68,8 +77,9 @@ class ScanReport:
 OnMessage = Callable[[Schema | None, Channel, Message], None]
 
 
-def check_path(path: Path) -> int:
-    """Size of an MCAP file at path, or LogFormatError naming what is wrong with it."""
+def check_path(path: Path, require_magic: bool = True) -> int:
+    """Size of an MCAP file at path, or LogFormatError naming what is wrong with it (with
+    require_magic=False a damaged magic is let through: the records after it may still be intact)."""
     try:
         st = os.stat(path)
     except FileNotFoundError:
@@ -82,7 +92,7 @@ def check_path(path: Path) -> int:
         raise LogFormatError(f"{path}: empty file (0 bytes), not an MCAP log")
     with open(path, "rb") as f:
         head = f.read(len(MAGIC))
-    if head != MAGIC:
+    if head != MAGIC and (require_magic or len(head) < len(MAGIC)):
         raise LogFormatError(f"{path}: not an MCAP file (bad magic {head[:8]!r})")
     return st.st_size
 
@@ -100,7 +110,7 @@ def footer_of(path: Path) -> Footer | None:
         return None
     if tail[-len(MAGIC):] != MAGIC or tail[0] != Opcode.FOOTER or struct.unpack_from("<Q", tail, 1)[0] != 20:
         return None
-    return Footer.read(ReadDataStream(io.BytesIO(tail[_HDR:_HDR + 20])))
+    return Footer(*struct.unpack_from("<QQI", tail, _HDR))
 
 
 def is_indexed(path: Path) -> bool:
@@ -110,6 +120,15 @@ def is_indexed(path: Path) -> bool:
 
 def _parse_chunk(body: bytes) -> Chunk:
     return Chunk.read(ReadDataStream(io.BytesIO(body)))
+
+
+def _decode_chunk(body: bytes) -> list:
+    """The records of one chunk, its CRC checked; raises on any damage (never allocates more than a
+    plausible chunk: the uncompressed size is the chunk's own claim)."""
+    chunk = _parse_chunk(body)
+    if chunk.uncompressed_size > max(_MIN_INFLATE_LIMIT, _MAX_EXPANSION * len(chunk.data)):
+        raise ValueError(f"implausible uncompressed size {chunk.uncompressed_size}")
+    return breakup_chunk(chunk, validate_crc=True)
 
 
 def _plausible_chunk_at(mm: mmap.mmap, pos: int, size: int) -> bool:
@@ -152,13 +171,13 @@ class _Scanner:
 
     def _chunk(self, pos: int, body: bytes) -> bool:
         """Decode one chunk record; False (and a lost span) when it is damaged."""
+        t0 = t1 = None
+        if len(body) >= 16:
+            t0, t1 = struct.unpack_from("<QQ", body, 0)
+        self.rep.chunks.append((pos, t0, t1))
         try:
-            chunk = _parse_chunk(body)
-            records = breakup_chunk(chunk, validate_crc=True)
+            records = _decode_chunk(body)
         except Exception as e:  # CRC mismatch, zstd error, truncated body: all mean "chunk lost"
-            t0 = t1 = None
-            if len(body) >= 16:
-                t0, t1 = struct.unpack_from("<QQ", body, 0)
             self.rep.chunks_bad += 1
             self.rep.lost.append(LostSpan(pos, _HDR + len(body), t0, t1, _why(e)))
             return False
@@ -172,22 +191,66 @@ class _Scanner:
                 self._message(rec)
         return True
 
-    def _resync(self, pos: int, reason: str) -> int | None:
-        """Next offset after `pos` where a chunk with a valid CRC starts, or None."""
+    def _resync(self, pos: int) -> int | None:
+        """Next offset after `pos` where a chunk with a valid CRC starts, else the data section's end
+        as the footer places it (the summary after the last chunk is still worth reading), or None."""
         mm, size = self.mm, self.size
         cand = pos + 1
         while True:
             cand = mm.find(b"\x06", cand, size)
             if cand < 0:
-                return None
+                return self._data_end_after(pos)
             if _plausible_chunk_at(mm, cand, size):
                 (length,) = struct.unpack_from("<Q", mm, cand + 1)
                 try:
-                    breakup_chunk(_parse_chunk(mm[cand + _HDR: cand + _HDR + length]), validate_crc=True)
+                    _decode_chunk(mm[cand + _HDR: cand + _HDR + length])
                     return cand
                 except Exception:
                     pass
             cand += 1
+
+    def _data_end_after(self, pos: int) -> int | None:
+        """Where DataEnd sits (just before the summary the footer points at), if that is after pos."""
+        mm, size = self.mm, self.size
+        foot = size - len(MAGIC) - _FOOTER_LEN
+        if foot <= pos or bytes(mm[size - len(MAGIC):]) != MAGIC or mm[foot] != Opcode.FOOTER:
+            return None
+        (summary_start,) = struct.unpack_from("<Q", mm, foot + _HDR)
+        at = (summary_start or foot) - _DATA_END_LEN
+        if pos < at < size and mm[at] == Opcode.DATA_END and struct.unpack_from("<Q", mm, at + 1)[0] == 4:
+            return at
+        return None
+
+    def _valid_end(self, end: int) -> bool:
+        """Does a plausible record start at `end` (or the file end there)? After a damaged chunk, its
+        length field is only believed if so; else the next chunk is searched for."""
+        if end == self.size:
+            return True
+        if end + _HDR > self.size or self.mm[end] not in _OPCODES:
+            return False
+        (length,) = struct.unpack_from("<Q", self.mm, end + 1)
+        return end + _HDR + length <= self.size
+
+    def _record(self, op: int, body: bytes, length: int) -> None:
+        """One record outside a chunk; raises if it does not parse."""
+        stream = ReadDataStream(io.BytesIO(body))
+        if op == Opcode.SCHEMA:
+            self._add_schema(Schema.read(stream))
+        elif op == Opcode.CHANNEL:
+            self._add_channel(Channel.read(stream))
+        elif op == Opcode.MESSAGE:
+            self._message(Message.read(stream, length))
+
+    def _footer_after(self, pos: int) -> int | None:
+        """The footer's offset, if the file ends with footer + magic after pos."""
+        foot = self.size - len(MAGIC) - _FOOTER_LEN
+        mm = self.mm
+        if foot > pos and bytes(mm[self.size - len(MAGIC):]) == MAGIC and mm[foot] == Opcode.FOOTER:
+            return foot
+        return None
+
+    def _at_footer(self, pos: int, op: int, length: int) -> bool:
+        return op == Opcode.FOOTER and length == 20 and pos == self.size - len(MAGIC) - _FOOTER_LEN
 
     def run(self) -> ScanReport:
         mm, size, rep = self.mm, self.size, self.rep
@@ -201,34 +264,46 @@ class _Scanner:
             op = mm[pos]
             (length,) = struct.unpack_from("<Q", mm, pos + 1)
             end = pos + _HDR + length
-            if op not in _OPCODES or end > size:
-                nxt = self._resync(pos, "framing")
+            if op not in _OPCODES or end > size or (op == Opcode.FOOTER and not self._at_footer(pos, op, length)):
+                # framing lost: on to the next intact chunk (in the data section) or the footer (in the summary)
+                nxt = self._resync(pos) if in_data else self._footer_after(pos)
                 if nxt is None:
                     rep.torn_at = pos
                     break
-                rep.lost.append(LostSpan(pos, nxt - pos, last_t, None, f"unreadable bytes (opcode 0x{op:02x})"))
+                what = "unreadable bytes" if in_data else "unreadable summary"
+                rep.lost.append(LostSpan(pos, nxt - pos, last_t if in_data else None, None,
+                                         f"{what} (opcode 0x{op:02x})", in_data))
                 pos = nxt
                 continue
             body = mm[pos + _HDR: end]  # a copy: a memoryview would pin the mmap open if a callback raises
             if op == Opcode.CHUNK:
                 if self._chunk(pos, body):
                     last_t = rep.t_last_ns
-            elif op == Opcode.SCHEMA:
-                self._add_schema(Schema.read(ReadDataStream(io.BytesIO(body))))
-            elif op == Opcode.CHANNEL:
-                self._add_channel(Channel.read(ReadDataStream(io.BytesIO(body))))
-            elif op == Opcode.MESSAGE and in_data:
-                self._message(Message.read(ReadDataStream(io.BytesIO(body)), length))
-            elif op == Opcode.DATA_END:
-                in_data = False
+                elif not self._valid_end(end):  # its length is damaged too: find the next chunk
+                    nxt = self._resync(pos)
+                    rep.lost[-1].length_bytes = (size if nxt is None else nxt) - pos
+                    if nxt is None:
+                        rep.torn_at = pos
+                        break
+                    pos = nxt
+                    continue
             elif op == Opcode.FOOTER:
-                footer = Footer.read(ReadDataStream(io.BytesIO(body)))
+                footer = Footer(*struct.unpack_from("<QQI", body, 0))
                 rep.footer_ok = bytes(mm[end:end + len(MAGIC)]) == MAGIC
                 rep.indexed = rep.footer_ok and footer.summary_start != 0
+                rep.footer_at = pos
                 if in_data:
                     rep.good_end = pos
                 pos = end
                 break
+            elif op == Opcode.DATA_END:
+                in_data = False
+            elif op in _OUTSIDE_CHUNKS and (in_data or op != Opcode.MESSAGE):
+                try:
+                    self._record(op, body, length)
+                except Exception as e:  # garbage with a valid opcode: as lost as a bad chunk
+                    rep.lost.append(LostSpan(pos, end - pos, last_t if in_data else None, None,
+                                             f"unreadable record (opcode 0x{op:02x}): {_why(e)}", in_data))
             pos = end
             if in_data:
                 rep.good_end = pos
@@ -244,9 +319,10 @@ def _why(e: Exception) -> str:
     return f"{name}: {str(e).splitlines()[0] if str(e) else 'undecodable'}"
 
 
-def scan(path: str | Path, on_message: OnMessage | None = None) -> ScanReport:
-    """Walk every record of the file; LogFormatError if it is not an MCAP file at all."""
+def scan(path: str | Path, on_message: OnMessage | None = None, require_magic: bool = True) -> ScanReport:
+    """Walk every record of the file; LogFormatError if it is not an MCAP file at all (with
+    require_magic=False, a file whose magic is damaged is walked as well)."""
     path = Path(path)
-    size = check_path(path)
+    size = check_path(path, require_magic)
     with open(path, "rb") as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as mm:
         return _Scanner(path, mm, size, on_message).run()
