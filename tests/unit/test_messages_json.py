@@ -79,3 +79,37 @@ def test_numpy_scalars_and_bytes():
 def test_a_value_outside_the_catalogue_is_refused_by_name():
     with pytest.raises(TypeError, match="complex"):
         messages.encode_json(messages.Event(1, 4, "x", 1j))
+
+
+@pytest.mark.parametrize("rec", list(_samples()), ids=lambda r: type(r).__name__)
+def test_the_lenient_encoding_of_a_good_record_is_the_same_bytes(rec):
+    assert messages.encode_json_lenient(rec) == (messages.encode_json(rec), [])
+
+
+def test_lenient_encoding_nulls_only_what_orjson_refuses_and_names_it():
+    class Opaque:
+        pass
+
+    _, meas = Workload(n_targets=3).frame(7, 123_456_789_000)
+    meas.telemetry.utc_ns = 2**70  # past 64 bits
+    meas.targets[0].name = Opaque()
+    meas.targets[2].name = Opaque()
+    meas.method = "bad \udc80 surrogate"
+    with pytest.raises(TypeError):
+        messages.encode_json(meas)
+    data, bad = messages.encode_json_lenient(meas)
+    assert [p for p, _ in bad] == ["targets[].name", "targets[].name", "method", "telemetry.utc_ns"]
+    assert "64-bit" in dict(bad)["telemetry.utc_ns"] and "surrogates" in dict(bad)["method"]
+    d = json.loads(data)
+    assert d["telemetry"]["utc_ns"] is None and d["method"] is None
+    assert [t["name"] for t in d["targets"]] == [None, "t1", None]
+    back = messages.decode_json(messages.Measurement, data)  # the rest exactly as encoded
+    meas.telemetry.utc_ns = meas.method = meas.targets[0].name = meas.targets[2].name = None
+    assert messages.to_dict(back) == messages.to_dict(meas)
+
+
+def test_a_cycle_is_cut_not_recursed_forever():
+    a = messages.Summary(1, 1.0)
+    a.targets = [a]  # nonsense nobody should build; the log's writer must survive it
+    data, bad = messages.encode_json_lenient(a)
+    assert data is not None and any(why == "nested too deep" for _, why in bad)

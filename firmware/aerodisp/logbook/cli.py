@@ -179,10 +179,26 @@ def _cmd_export(a) -> int:
     else:
         with open(a.out, "w", newline="") as out:
             n, notes = export_csv(files, out)
+    notes += _not_exported(Path(a.path))
     for note in notes:
         print(f"aerodisp logs: {note}", file=sys.stderr)
     print(f"aerodisp logs: exported {n} rows from {len(files)} file(s)", file=sys.stderr)
     return 0
+
+
+def _not_exported(p: Path) -> list[str]:
+    """Files the manifests list that are not there to export (missing, or nothing readable left)."""
+    from aerodisp.logbook.inspect import CANNOT, segment_info
+    from aerodisp.logbook.paths import segments
+
+    if p.is_file():
+        return []
+    out = []
+    for seg in segments(p):
+        for fi in segment_info(seg, scan_unindexed=False).files:
+            if fi.action == CANNOT:
+                out.append(f"{fi.path}: {fi.state}, not exported: {fi.problems[0]}")
+    return out
 
 
 def _cmd_repair(a) -> int:

@@ -30,7 +30,7 @@ from mcap.reader import make_reader
 
 from aerodisp.config import ConfigError
 from aerodisp.logbook import manifest as mf
-from aerodisp.logbook.digests import crc32_file
+from aerodisp.logbook.digests import file_digests
 from aerodisp.logbook.paths import PARTIAL_SUFFIX
 from aerodisp.logbook.scan import MAGIC, LogFormatError, LostSpan, ScanReport, check_path, footer_of, scan
 
@@ -343,7 +343,7 @@ def _absorb(fi: FileInfo, rep: ScanReport, summary, gap_s: float) -> None:
     else:
         fi.counts = dict(rep.counts)
         fi.t_first_ns, fi.t_last_ns = rep.t_first_ns, rep.t_last_ns
-        fi.gaps = _gaps([(t0, t1) for off, t0, t1 in rep.chunks if off not in bad and t0 is not None], gap_s)
+        fi.gaps = _gaps([(t0, t1) for off, t0, t1, *_ in rep.chunks if off not in bad and t0 is not None], gap_s)
         fi.chunks = len(rep.chunks)
     fi.torn_at = rep.torn_at
     fi.readable = rep.messages
@@ -359,16 +359,17 @@ def _absorb(fi: FileInfo, rep: ScanReport, summary, gap_s: float) -> None:
                       f" ({rep.messages} messages)")
     if summary is None:
         return
-    indexed = {ci.chunk_start_offset: (ci.message_start_time, ci.message_end_time) for ci in summary.chunk_indexes}
-    found = {off: (t0, t1) for off, t0, t1 in rep.chunks}
+    indexed = {ci.chunk_start_offset: (ci.message_start_time, ci.message_end_time, ci.chunk_length,
+                                       ci.uncompressed_size) for ci in summary.chunk_indexes}
+    found = {off: rest for off, *rest in rep.chunks}
     if set(found) != set(indexed):
         extra, gone = len(set(found) - set(indexed)), len(set(indexed) - set(found))
         fi.bad(DAMAGED, f"the data section does not match its index: {len(found)} chunks found, {len(indexed)} "
                         f"indexed ({extra} not in the index, {gone} not found)", deep=True)
     else:
-        moved = [off for off, ts in found.items() if off not in bad and ts != indexed[off]]
+        moved = [off for off, head in found.items() if off not in bad and tuple(head) != indexed[off]]
         if moved:
-            fi.bad(DAMAGED, f"chunk at offset {moved[0]}: its times differ from the index's "
+            fi.bad(DAMAGED, f"chunk at offset {moved[0]}: its header (times, sizes) differs from the index's "
                             f"({len(moved)} chunk(s))", deep=True)
     st = summary.statistics
     if st is not None and not rep.lost and rep.messages != st.message_count:
@@ -392,11 +393,13 @@ def _against_entry(fi: FileInfo, deep: bool) -> None:
         else:
             fi.bad(DAMAGED, f"{fi.size_bytes} bytes on disk, {e.size_bytes} when it was closed: {-gone} bytes "
                             "added or replaced")
-    elif deep and finished and e.crc32 and fi.walkable:
-        crc = crc32_file(fi.path)
-        if crc != e.crc32:
+    elif deep and finished and (e.crc32 or e.sha256) and fi.walkable:
+        crc, sha = file_digests(fi.path, sha256=bool(e.sha256))  # one read for both
+        if e.crc32 and crc != e.crc32:
             fi.bad(DAMAGED, f"crc32 {crc} differs from the manifest's {e.crc32}: bytes changed since it was closed",
                    deep=True)
+        if e.sha256 and sha != e.sha256:
+            fi.bad(DAMAGED, "sha256 differs from the manifest's: bytes changed since it was served", deep=True)
     if fi.indexed and finished and e.messages is not None and not fi.lost and fi.messages != e.messages:
         fi.bad(DAMAGED, f"{fi.messages} messages in its index, {e.messages} in the manifest")
     if e.status == mf.FILE_WRITING and fi.indexed:

@@ -155,6 +155,7 @@ class Recorder:
         self._cpu_s = 0.0
         self._zstd_effective = 0
         self._img_specs: dict[str, chs.ChannelSpec] = {}
+        self._echoes: dict[int, messages.Event] = {}  # written directly, their copy from the bus to skip
         self._rate_rgb = _Rate(cfg.full_frame_hz)
         self._rate_depth = _Rate(cfg.full_depth_hz)
         self.repaired: list[str] = self.repair_unfinished()
@@ -344,6 +345,8 @@ class Recorder:
                 return True
             elif self._seg is None:
                 self._dropped_idle += 1
+            elif t is messages.Event and self._echoes and self._echoes.pop(id(item), None) is item:
+                continue  # our own, already written when it was emitted
             else:
                 if t is messages.SessionInfo:
                     self._session = item
@@ -412,11 +415,11 @@ class Recorder:
         told = seg.told.get(key)
         if told is None:
             seg.told[key] = (now, n)
-            self._emit(messages.SEV_WARNING, f"logbook: {text} (reported once; counted in the manifest)")
+            self._emit(messages.SEV_WARNING, f"logbook: {text} (reported once; counted in the manifest)", now=True)
         elif now - told[0] >= _REPEAT_S:
             seg.told[key] = (now, n)
             self._emit(messages.SEV_WARNING, f"logbook: {text}: {n - told[1]} more in the last {now - told[0]:.0f} s "
-                                             f"({n} in this segment)")
+                                             f"({n} in this segment)", now=True)
 
     def _img_spec(self, topic: str, encoding: str) -> chs.ChannelSpec:
         spec = self._img_specs.get(topic)
@@ -495,6 +498,7 @@ class Recorder:
         with self._state:
             self._recording, self._seg_name, self._seg_start_s = True, name, time.monotonic()
         self._rate_rgb.next_ns = self._rate_depth.next_ns = None
+        self._echoes.clear()
         self._open_file()
         self._emit(messages.SEV_INFO, f"recording {name} started ({reason})")
         return True, f"recording {name}"
@@ -665,16 +669,20 @@ class Recorder:
                 self._seg = None  # _finish_segment released the lock on its way out
         self._emit(messages.SEV_CRITICAL, f"recording stopped: {why}; measuring continues", write=False)
 
-    def _emit(self, severity: int, text: str, write: bool = True, last: bool = False) -> None:
+    def _emit(self, severity: int, text: str, write: bool = True, last: bool = False, now: bool = False) -> None:
         """Tell the ground through on_event; the supervisor's bus brings the event back through put(),
         so it is written here directly only when nobody listens (else it would be logged twice), or
-        when it is the `last` of a segment (its copy from the bus arrives after the file is closed)."""
+        when it is the `last` of a segment (its copy from the bus arrives after the file is closed), or
+        `now` (it must be in this file whatever comes next, e.g. a stop queued behind it: the copy the
+        bus brings back is recognised and skipped)."""
         ev = messages.Event(now_ns(), severity, "logbook", text)
         seg = self._seg
-        direct = write and (self._on_event is None or last)
+        direct = write and (self._on_event is None or last or now)
         if direct and seg is not None and seg.file is not None and not seg.file.closed:
             try:
                 self._write_record(ev)
+                if now and self._on_event is not None:
+                    self._echoes[id(ev)] = ev
             except OSError:
                 pass
         if self._on_event is not None:

@@ -22,7 +22,7 @@ from pathlib import Path
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, Footer, Message, Schema
-from mcap.stream_reader import breakup_chunk
+from mcap.stream_reader import get_chunk_data_stream
 
 MAGIC = b"\x89MCAP0\r\n"
 _HDR = 9  # opcode u8 + length u64
@@ -66,7 +66,8 @@ class ScanReport:
     lost: list[LostSpan] = field(default_factory=list)
     torn_at: int | None = None  # byte offset where the file stops mid-record / without footer
     good_end: int = 0  # end of the last intact record of the data section
-    chunks: list[tuple[int, int, int]] = field(default_factory=list)  # (offset, t_start_ns, t_end_ns), every chunk
+    # every chunk record met: (offset, t_start_ns, t_end_ns, record length, uncompressed size), as its header says
+    chunks: list[tuple[int, int | None, int | None, int, int | None]] = field(default_factory=list)
     footer_at: int | None = None  # offset of the footer record, when the walk reached one
 
     @property
@@ -123,12 +124,34 @@ def _parse_chunk(body: bytes) -> Chunk:
 
 
 def _decode_chunk(body: bytes) -> list:
-    """The records of one chunk, its CRC checked; raises on any damage (never allocates more than a
-    plausible chunk: the uncompressed size is the chunk's own claim)."""
+    """The records of one chunk, its CRC checked; raises on any damage: the CRC, but also header fields
+    the CRC does not cover (data length, uncompressed size) that disagree with what is there. Never
+    allocates more than a plausible chunk (the uncompressed size is the chunk's own claim)."""
     chunk = _parse_chunk(body)
+    (clen,) = struct.unpack_from("<I", body, 28)
+    (data_len,) = struct.unpack_from("<Q", body, _CHUNK_FIXED + clen)
+    if data_len != len(body) - (_CHUNK_FIXED + clen + 8) or len(chunk.data) != data_len:
+        raise ValueError("chunk data length disagrees with the record length")
     if chunk.uncompressed_size > max(_MIN_INFLATE_LIMIT, _MAX_EXPANSION * len(chunk.data)):
         raise ValueError(f"implausible uncompressed size {chunk.uncompressed_size}")
-    return breakup_chunk(chunk, validate_crc=True)
+    stream, n = get_chunk_data_stream(chunk, validate_crc=True)
+    if n != chunk.uncompressed_size:
+        raise ValueError(f"{n} bytes inflated, the chunk says {chunk.uncompressed_size}")
+    records: list = []
+    while stream.count < n:  # as mcap's breakup_chunk, and the records must fill the chunk exactly
+        op, length = stream.read1(), stream.read8()
+        start = stream.count
+        if op == Opcode.CHANNEL:
+            records.append(Channel.read(stream))
+        elif op == Opcode.MESSAGE:
+            records.append(Message.read(stream, length))
+        elif op == Opcode.SCHEMA:
+            records.append(Schema.read(stream))
+        else:
+            stream.read(length)
+        if stream.count != start + length or stream.count > n:
+            raise ValueError(f"record (opcode 0x{op:02x}) overruns its length in the chunk")
+    return records
 
 
 def _plausible_chunk_at(mm: mmap.mmap, pos: int, size: int) -> bool:
@@ -171,10 +194,10 @@ class _Scanner:
 
     def _chunk(self, pos: int, body: bytes) -> bool:
         """Decode one chunk record; False (and a lost span) when it is damaged."""
-        t0 = t1 = None
-        if len(body) >= 16:
-            t0, t1 = struct.unpack_from("<QQ", body, 0)
-        self.rep.chunks.append((pos, t0, t1))
+        t0 = t1 = size = None
+        if len(body) >= 24:
+            t0, t1, size = struct.unpack_from("<QQQ", body, 0)
+        self.rep.chunks.append((pos, t0, t1, _HDR + len(body), size))
         try:
             records = _decode_chunk(body)
         except Exception as e:  # CRC mismatch, zstd error, truncated body: all mean "chunk lost"
