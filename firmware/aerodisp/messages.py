@@ -136,21 +136,23 @@ def encode_json_lenient(obj: Any) -> tuple[bytes | None, list[tuple[str, str]]]:
 
 
 def _encodable(v: Any, path: str, bad: list[tuple[str, str]], depth: int) -> Any:
-    """v as plain JSON values, each one orjson refuses replaced by None (and named in bad)."""
+    """v, with each value orjson refuses replaced by None (and named in bad): a part that encodes is
+    kept whole, only a part that fails is taken apart (a bad leaf costs a few calls, not one per value)."""
     if depth > _MAX_DEPTH:
         bad.append((path, "nested too deep"))
         return None
+    try:
+        orjson.dumps(v, default=_json_default, option=orjson.OPT_SERIALIZE_NUMPY)
+        return v
+    except (TypeError, RecursionError) as e:
+        why = str(e).splitlines()[0] if str(e) else type(e).__name__
     if dataclasses.is_dataclass(v) and not isinstance(v, type):
         return {f.name: _encodable(getattr(v, f.name), f"{path}.{f.name}" if path else f.name, bad, depth + 1)
                 for f in dataclasses.fields(v)}
     if isinstance(v, list | tuple):
         return [_encodable(x, f"{path}[]", bad, depth + 1) for x in v]
-    try:
-        orjson.dumps(v, default=_json_default, option=orjson.OPT_SERIALIZE_NUMPY)
-    except TypeError as e:
-        bad.append((path, str(e).splitlines()[0] if str(e) else type(e).__name__))
-        return None
-    return v
+    bad.append((path, why))
+    return None
 
 
 def decode_json(cls, data: bytes | str):

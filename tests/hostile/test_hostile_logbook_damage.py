@@ -150,6 +150,7 @@ def test_zero_length_file(logs, tmp_path):
     assert _doctor(f) == 1
     _, row = _list_line(d, seg)
     assert row.split()[1] == "empty" and f"{f.name} empty: lost {size} bytes at offset 0" in row and "t=" in row, row
+    assert "no gaps" not in row, row
     rc, out, _ = _aerodisp("logs", "info", str(seg))
     assert rc == 0 and f"{f.name}: EMPTY" in out and f"closed at {size} bytes" in out, out
     assert "repair cannot recover it" in out and not _advice(out), out
@@ -176,7 +177,7 @@ def test_truncated_file(logs, tmp_path):
     assert _doctor(f) == 1
     _, row = _list_line(d, seg)
     assert row.split()[1] == "truncated" and f"{f.name} truncated: lost {size - off} bytes at offset {off}" in row, row
-    assert re.search(r"t=\d+\.\d{3}\.\.\d+\.\d{3} s", row), row
+    assert re.search(r"t=\d+\.\d{3}\.\.\d+\.\d{3} s", row) and "no gaps" not in row, row
     rc, out, _ = _aerodisp("logs", "info", str(seg))
     assert rc == 0 and f"{f.name}: TRUNCATED" in out and f"torn end at byte {off}" in out, out
     assert f"the last {size - off - length // 2} bytes are gone" in out, out
@@ -216,6 +217,7 @@ def test_byte_flipped_inside_a_chunk(logs, tmp_path):
     assert row.split()[1] == "complete" and "--deep reads every CRC" in head, (head, row)
     _, row = _list_line(d, seg, "--deep")
     assert row.split()[1] == "damaged" and f"{f.name} damaged: lost {length} bytes at offset {off}: " in row, row
+    assert "no gaps" not in row, row
     assert re.search(r"t=\d+\.\d{3}\.\.\d+\.\d{3} s", row), row
     rc, out, _ = _aerodisp("logs", "info", str(seg))
     assert rc == 0 and not _advice(out), out  # shallow info advises nothing, as shallow repair will do nothing
@@ -275,6 +277,7 @@ def test_missing_listed_file(logs, tmp_path):
     f.unlink()
     _, row = _list_line(d, seg)
     assert row.split()[1] == "missing" and f"{f.name} missing: lost {size} bytes at offset 0: file missing, t=" in row
+    assert "no gaps" not in row, row
     rc, out, _ = _aerodisp("logs", "info", str(seg))
     assert rc == 0 and f"{f.name}: MISSING" in out and "not on disk" in out and "repair cannot recover it" in out
     assert not _advice(out), out

@@ -10,6 +10,7 @@ manifest   segment folders and manifest.json
 scan       tolerant record-level reader: CRC per chunk, skips damage, stops cleanly at a torn end
 repair     rebuild unfinished or damaged files, keep originals as .partial
 storage    free space, used bytes, pruning
-inspect    summaries for list/info; export: measurement CSV; offload: HTTP serve (adds sha256)/pull; cli: `aerodisp logs`
+inspect    what each file holds and what is wrong with it (read from the file: states, lost spans); plan():
+           what repair does; export: measurement CSV; offload: HTTP serve (adds sha256)/pull; cli: `aerodisp logs`
 synth      synthetic workload for the benchmark and the power-cut tests
 """

@@ -29,6 +29,13 @@ def _gaps_text(gaps: list[tuple[int, int]]) -> str:
     return f"{len(gaps)} gap(s), longest {worst:.2f} s"
 
 
+def _segment_gaps(s) -> str:
+    """Gaps in what is readable; never "no gaps" for a segment that has lost data."""
+    if not s.gaps and any(x.in_data for x in s.lost):
+        return "data lost"
+    return _gaps_text(s.gaps)
+
+
 _SHALLOW = "sizes, footers, indexes checked; --deep reads every CRC"
 _DEEP = "every chunk's CRC and each file's CRC-32 checked"
 
@@ -46,7 +53,7 @@ def _cmd_list(a) -> int:
     for seg in segs:
         s = segment_info(seg, a.gap_s, a.deep)
         print(f"{seg.name:28} {s.status:10} {s.duration_s:8.1f}s {_fmt_bytes(s.size_bytes):>10} {len(s.files):5d} "
-              f"{len(s.counts):4d} {sum(s.counts.values()):9d}  " + "; ".join([_gaps_text(s.gaps), *s.brief()]))
+              f"{len(s.counts):4d} {sum(s.counts.values()):9d}  " + "; ".join([_segment_gaps(s), *s.brief()]))
     return 0
 
 
@@ -107,7 +114,7 @@ def _cmd_info(a) -> int:
         s = segment_info(seg, a.gap_s, a.deep)
         m = s.manifest or mf.Manifest(name=seg.name, status="?")
         print(f"{seg.name}: {s.status}, {s.duration_s:.1f} s, {_fmt_bytes(s.size_bytes)}, started: {m.reason_started}, "
-              f"stopped: {m.reason_stopped or '-'}, {_gaps_text(s.gaps)} ({checked})")
+              f"stopped: {m.reason_stopped or '-'}, {_segment_gaps(s)} ({checked})")
         if s.error:
             print(f"  {s.error}")
         for line in s.notes:

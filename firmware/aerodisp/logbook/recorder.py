@@ -491,7 +491,10 @@ class Recorder:
         name = f"{seq:04d}_{datetime.now(UTC):%Y%m%dT%H%M%SZ}"
         path = self.log_dir / name
         path.mkdir()
-        lock = mf.lock_segment(path)  # before the manifest exists: no reader looks at the folder yet
+        try:  # before the manifest exists: no reader looks at the folder yet
+            lock = mf.lock_segment(path)
+        except OSError:  # a filesystem without flock: record anyway (tools then cannot tell it is live)
+            lock = None
         m = mf.Manifest(name=name, reason_started=reason, start_t_mono_ns=now_ns(), start_utc=_utc_iso(),
                         boot_id=mf.boot_id(), software_version=__version__)
         self._seg = _Segment(path, m, lock_fd=lock, dropped_at_start=(self._dropped, self._dropped_frames))
