@@ -35,6 +35,8 @@ def is_log_file_name(name: object) -> bool:
     """True for a name log_file_name makes."""
     return isinstance(name, str) and _LOG_FILE_NAME.fullmatch(name) is not None
 
+PARTIAL_SUFFIX = ".partial"  # an original kept beside its repaired file (repair), never deleted
+
 
 def segment_files(seg: Path) -> list[Path]:
     """The segment's log files in order (the manifest's, then any it does not list)."""
@@ -63,6 +65,7 @@ def log_files(path: Path) -> list[Path]:
 
 
 def segments(path: Path) -> list[Path]:
+    """The segment folders a path names: itself (a segment) or those under a log directory."""
     if not path.exists():
         raise LogFormatError(f"{path}: no such file or directory")
     if path.is_file():
