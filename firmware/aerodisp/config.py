@@ -13,6 +13,7 @@ Deeper code receives the typed objects and never reads files or environment vari
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 import types
 import typing
@@ -47,6 +48,11 @@ def read_toml(path: str | Path) -> dict[str, Any]:
         raise ConfigError(f"{p}: not valid TOML: {e}") from None
     except OSError as e:
         raise ConfigError(f"{p}: cannot read: {e.strerror}") from None
+    except UnicodeDecodeError as e:
+        raise ConfigError(f"{p}: not valid TOML: not UTF-8 text (byte {e.start})") from None
+    except ValueError as e:  # a path with a NUL byte in it
+        shown = str(p).replace("\0", "\\0")
+        raise ConfigError(f"{shown}: cannot read: {e}") from None
 
 
 def _type_name(tp: Any) -> str:
@@ -86,6 +92,8 @@ def _coerce(value: Any, tp: Any, where: str, meta: dict[str, Any], src: str) -> 
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ConfigError(f"{src}: {where}: must be a number, got {value!r}")
         value = float(value)
+        if not math.isfinite(value):  # TOML spells nan and inf; no range check catches nan
+            raise ConfigError(f"{src}: {where}: must be a finite number, got {value}")
     elif tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
             raise ConfigError(f"{src}: {where}: must be an integer, got {value!r}")

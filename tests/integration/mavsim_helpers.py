@@ -114,3 +114,38 @@ class RawPeer:
 
     def close(self) -> None:
         self.sock.close()
+
+
+class SentCounter:
+    """What a simulated autopilot link actually put on the wire, per message type: wraps that link's
+    transport write (the real one still sends), so a test compares what arrived with what was sent
+    in the same interval instead of with a nominal rate a busy machine may not deliver."""
+
+    def __init__(self, ap: SimAutopilot, link_name: str = "companion"):
+        self.n: dict[str, int] = {}
+        transport = ap.link(link_name).t
+        write = transport.write
+
+        def counting_write(data: bytes) -> bool:
+            ok = write(data)
+            if ok:
+                name = _msg_name(data)
+                self.n[name] = self.n.get(name, 0) + 1
+            return ok
+
+        transport.write = counting_write
+
+    def get(self, tp: str) -> int:
+        return self.n.get(tp, 0)
+
+
+def _msg_name(frame: bytes) -> str:
+    """Message name from a MAVLink2 (0xFD) or MAVLink1 (0xFE) frame header."""
+    if frame[:1] == b"\xfd" and len(frame) >= 10:
+        msg_id = int.from_bytes(frame[7:10], "little")
+    elif frame[:1] == b"\xfe" and len(frame) >= 6:
+        msg_id = frame[5]
+    else:
+        return "?"
+    cls = mavlink2.mavlink_map.get(msg_id)
+    return cls.msgname if cls is not None else f"#{msg_id}"

@@ -11,8 +11,7 @@ import threading
 import time
 import tty
 
-import pytest
-from mavsim_helpers import TEST_STREAMS, Counter, link_and_sim, wait_until
+from mavsim_helpers import TEST_STREAMS, Counter, SentCounter, link_and_sim, wait_until
 
 from aerodisp import messages
 from aerodisp.config import MavlinkConfig
@@ -75,14 +74,18 @@ def test_parser_resyncs_after_truncated_frames_in_a_byte_stream():
 
 
 def test_udp_fuzz_counted_link_keeps_running_and_peer():
+    """Compared with what the simulated autopilot really sent over the same interval (a busy machine
+    slows the sender, not the verdict): every attitude sent arrived, every time sync reply became a
+    sample, the peer stayed the autopilot."""
     rnd = random.Random(2)
     with link_and_sim() as (link, ap, _, cnt):
-        assert wait_until(lambda: link.status().stream_rates_hz.get("ATTITUDE_QUATERNION", 0) > 40, 5.0)
+        sent = SentCounter(ap)
+        assert wait_until(lambda: sent.get("ATTITUDE_QUATERNION") > 20 and cnt.get("ATTITUDE_QUATERNION") > 20, 10.0)
         fuzz = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         frames = good_frames(50, rnd)
         sent_bad = 0
-        n_att0 = cnt.get("ATTITUDE_QUATERNION")
-        sync0 = link.timesync.samples_total
+        n_att0, sent_att0 = cnt.get("ATTITUDE_QUATERNION"), sent.get("ATTITUDE_QUATERNION")
+        sync0, replies0 = link.timesync.samples_total, ap.timesync_replies
         t0 = now_ns()
         end = time.monotonic() + 2.0
         while time.monotonic() < end:  # ~1000 bad datagrams per second from another port
@@ -91,18 +94,25 @@ def test_udp_fuzz_counted_link_keeps_running_and_peer():
             if sent_bad % 10 == 0:
                 time.sleep(0.01)
         fuzz.close()
-        time.sleep(0.2)
         dt_s = (now_ns() - t0) / 1e9
+        sent_att, replies = sent.get("ATTITUDE_QUATERNION") - sent_att0, ap.timesync_replies - replies0
+        wait_until(lambda: cnt.get("ATTITUDE_QUATERNION") - n_att0 >= sent_att, 2.0)  # the last ones in flight
+        got_att = cnt.get("ATTITUDE_QUATERNION") - n_att0
         st = link.status()
         assert st.rx_errors >= sent_bad, (st.rx_errors, sent_bad)
         assert all(t.is_alive() for t in link._threads)
-        # measurement-side view: telemetry kept flowing at rate and the time sync kept its peer
-        rate = (cnt.get("ATTITUDE_QUATERNION") - n_att0) / dt_s
-        assert rate == pytest.approx(50.0, rel=0.15)
-        assert link.timesync.samples_total - sync0 >= 8  # 5 Hz round trips went on: peer not stolen
+        # measurement-side view: every attitude the autopilot sent during the fuzz arrived (+-2 on
+        # the interval's edges), and it was streaming (at least half the asked 50 Hz: generous)
+        assert abs(got_att - sent_att) <= 2, (got_att, sent_att)
+        assert sent_att >= 0.5 * 50.0 * dt_s, (sent_att, dt_s)
+        # the time sync kept its peer: the autopilot answered the requests, each answer became a sample
+        assert replies >= 4, replies  # 5 Hz asked over ~2 s
+        assert link.timesync.samples_total - sync0 >= replies - 2, (link.timesync.samples_total - sync0, replies)
+        assert link.transport.peer[1] == ap.local_port("companion")
         tag = link.tag(now_ns() - 50_000_000)
         assert not tag.stale and tag.q_wxyz is not None
-        print(f"udp fuzz: {sent_bad} bad datagrams, rx_errors {st.rx_errors}, attitude {rate:.1f} Hz")
+        print(f"udp fuzz: {sent_bad} bad datagrams, rx_errors {st.rx_errors}, attitude {got_att}/{sent_att} "
+              f"received/sent in {dt_s:.2f} s ({sent_att / dt_s:.1f} Hz sent), {replies} time sync replies")
 
 
 def test_foreign_sender_cannot_steal_peer_or_time_sync():

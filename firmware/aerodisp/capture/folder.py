@@ -15,15 +15,20 @@
 
 Each RGB frame is paired with the nearest depth frame within half an RGB frame period; unpaired
 frames come with depth_mm None and are counted. Unreadable images are skipped (RGB) or yield no
-depth (depth), counted in stats["unreadable"] and listed in `unreadable_files`. Format mistakes
-raise FolderError, one line naming the file and line.
+depth (depth), counted in stats["unreadable"] and listed in `unreadable_files`, with the reason in
+`unreadable` (missing, not an image, wrong size, 8-bit depth); the reader decodes the bytes it
+read itself, so OpenCV prints nothing. Format mistakes raise FolderError, one line naming the file
+and line.
 """
 
 from __future__ import annotations
 
 import bisect
 import json
+import math
+import os
 import re
+import stat
 from collections.abc import Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
@@ -36,6 +41,7 @@ from aerodisp.config import ConfigError
 from aerodisp.measure.camera import CameraModel
 
 DEFAULT_DEPTH_UNIT_MM = 0.2  # TUM's 5000 per metre
+MAX_SIDE_PX = 16384  # CameraModel's bound
 _TS_RE = re.compile(r"^\d+(\.\d+)?$")
 # Sensor noise makes frames nearly incompressible: the fastest zlib settings lose ~10 % in size.
 _PNG_FAST = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE,
@@ -69,27 +75,32 @@ class FolderWriter:
     def __init__(self, path: str | Path, camera: CameraModel, depth_unit_mm: float = DEFAULT_DEPTH_UNIT_MM,
                  targets_toml: str | None = None, overwrite: bool = False):
         self.root = Path(path)
+        if self.root.exists() and not self.root.is_dir():
+            raise FolderError(f"{self.root}: not a directory (a frame folder is written there)")
         if (self.root / "rgb.txt").exists() and not overwrite:
             raise FolderError(f"{self.root}: already holds a recording (rgb.txt); choose another folder")
-        if overwrite:
-            for sub in ("rgb", "depth"):
-                for old in (self.root / sub).glob("*.png") if (self.root / sub).is_dir() else ():
-                    old.unlink()
-        (self.root / "rgb").mkdir(parents=True, exist_ok=True)
-        (self.root / "depth").mkdir(exist_ok=True)
         self.depth_unit_mm = float(depth_unit_mm)
         rig = {"rgb": {"width": camera.width, "height": camera.height, "fx": camera.fx, "fy": camera.fy,
                        "cx": camera.cx, "cy": camera.cy, "dist": list(camera.dist)},
                "depth_unit_mm": self.depth_unit_mm}
-        (self.root / "rig.json").write_text(json.dumps(rig, indent=2) + "\n")
-        if targets_toml is not None:
-            (self.root / "targets.toml").write_text(targets_toml)
-        # Line-buffered: a killed recording leaves valid index files (a line whose PNG was still being
-        # encoded reads back as one unreadable frame).
-        self._rgb_txt = (self.root / "rgb.txt").open("w", buffering=1)
-        self._depth_txt = (self.root / "depth.txt").open("w", buffering=1)
-        for f, what in ((self._rgb_txt, "color"), (self._depth_txt, "depth")):
-            f.write(f"# {what} images\n# timestamp filename\n")
+        try:
+            if overwrite:
+                for sub in ("rgb", "depth"):
+                    for old in (self.root / sub).glob("*.png") if (self.root / sub).is_dir() else ():
+                        old.unlink()
+            (self.root / "rgb").mkdir(parents=True, exist_ok=True)
+            (self.root / "depth").mkdir(exist_ok=True)
+            (self.root / "rig.json").write_text(json.dumps(rig, indent=2) + "\n")
+            if targets_toml is not None:
+                (self.root / "targets.toml").write_text(targets_toml)
+            # Line-buffered: a killed recording leaves valid index files (a line whose PNG was still being
+            # encoded reads back as one unreadable frame).
+            self._rgb_txt = (self.root / "rgb.txt").open("w", buffering=1)
+            self._depth_txt = (self.root / "depth.txt").open("w", buffering=1)
+            for f, what in ((self._rgb_txt, "color"), (self._depth_txt, "depth")):
+                f.write(f"# {what} images\n# timestamp filename\n")
+        except OSError as e:
+            raise FolderError(f"{e.filename or self.root}: cannot write the frame folder: {e.strerror}") from None
         self._truth = None
         self._cams = None
         self._pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="png")
@@ -155,8 +166,13 @@ class FolderWriter:
 
 
 def _imwrite(path: Path, img: np.ndarray) -> None:
-    if not cv2.imwrite(str(path), img, _PNG_FAST):
-        raise CaptureError(f"{path}: cannot write PNG")
+    ok, buf = cv2.imencode(".png", img, _PNG_FAST)
+    if not ok:
+        raise CaptureError(f"{path}: cannot encode PNG")
+    try:
+        path.write_bytes(buf)  # ourselves: the OS's reason (disk full) instead of imwrite's False
+    except OSError as e:
+        raise CaptureError(f"{path}: cannot write PNG: {e.strerror}") from None
 
 
 def depth_to_png(depth_mm: np.ndarray, unit_mm: float) -> np.ndarray:
@@ -196,6 +212,15 @@ def _read_index(path: Path) -> list[tuple[int, str, str, int]]:
     return out
 
 
+def _finite(v) -> bool:
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        return False
+    try:
+        return math.isfinite(v)
+    except OverflowError:  # a JSON integer beyond float
+        return False
+
+
 def read_rig(path: Path) -> tuple[CameraModel, float]:
     try:
         rig = json.loads(path.read_text())
@@ -213,21 +238,20 @@ def read_rig(path: Path) -> tuple[CameraModel, float]:
         v = rgb.get(key)
         if v is None:
             raise FolderError(f"{path}: rgb.{key}: missing")
-        if isinstance(v, bool) or not isinstance(v, int | float):
-            raise FolderError(f"{path}: rgb.{key}: must be a number, got {v!r}")
+        if not _finite(v):
+            raise FolderError(f"{path}: rgb.{key}: must be a finite number, got {v!r}")
         vals[key] = v
     for key in ("width", "height"):
-        if not isinstance(vals[key], int) or vals[key] < 1:
-            raise FolderError(f"{path}: rgb.{key}: must be a positive integer, got {vals[key]!r}")
+        if not isinstance(vals[key], int) or not 1 <= vals[key] <= MAX_SIDE_PX:
+            raise FolderError(f"{path}: rgb.{key}: must be a positive integer <= {MAX_SIDE_PX}, got {vals[key]!r}")
     for key in ("fx", "fy"):
         if vals[key] <= 0:
             raise FolderError(f"{path}: rgb.{key}: must be > 0, got {vals[key]!r}")
     dist = rgb.get("dist", [0.0] * 5)
-    if not (isinstance(dist, list) and len(dist) == 5 and all(isinstance(d, int | float) and not isinstance(d, bool)
-                                                              for d in dist)):
-        raise FolderError(f"{path}: rgb.dist: must be 5 numbers [k1, k2, p1, p2, k3], got {dist!r}")
+    if not (isinstance(dist, list) and len(dist) == 5 and all(_finite(d) for d in dist)):
+        raise FolderError(f"{path}: rgb.dist: must be 5 numbers [k1, k2, p1, p2, k3], all finite, got {dist!r}")
     unit = rig.get("depth_unit_mm", DEFAULT_DEPTH_UNIT_MM)
-    if isinstance(unit, bool) or not isinstance(unit, int | float) or unit <= 0:
+    if not _finite(unit) or unit <= 0:
         raise FolderError(f"{path}: depth_unit_mm: must be a number > 0, got {unit!r}")
     cam = CameraModel(vals["width"], vals["height"], float(vals["fx"]), float(vals["fy"]), float(vals["cx"]),
                       float(vals["cy"]), tuple(float(d) for d in dist))
@@ -247,6 +271,7 @@ class FolderSource(SourceCounters):
         self.depth_index = _read_index(depth_txt) if depth_txt.exists() else []
         self.pairs = self._pair()
         self.unreadable_files: list[str] = []
+        self.unreadable: list[tuple[str, str]] = []  # (relative path, why), this pass
         self._closed = False
         self._reset_stats()
 
@@ -280,21 +305,43 @@ class FolderSource(SourceCounters):
     def close(self) -> None:
         self._closed = True
 
-    def _bad(self, rel: str) -> None:
+    def _bad(self, rel: str, why: str) -> None:
         self._stats["unreadable"] += 1
         self.unreadable_files.append(rel)
+        self.unreadable.append((rel, why))
+
+    def _read_image(self, rel: str, flags: int) -> tuple[np.ndarray | None, str]:
+        """(image, "") or (None, why). The bytes are read here and decoded by cv2.imdecode: imread
+        would print its own warning per missing file and say nothing of why."""
+        try:
+            # O_NONBLOCK: a FIFO named in an index must not hang the reader; only regular files are read
+            fd = os.open(self.root / rel, os.O_RDONLY | os.O_NONBLOCK)
+            with os.fdopen(fd, "rb") as f:
+                if not stat.S_ISREG(os.fstat(f.fileno()).st_mode):
+                    return None, "not a regular file"
+                data = f.read()
+        except FileNotFoundError:
+            return None, "file not found"
+        except OSError as e:
+            return None, f"cannot read: {e.strerror}"
+        if not data:
+            return None, "empty file"
+        return _decode(data, flags)
 
     def frames(self) -> Iterator[Frame]:
         """One pass over the folder; stats and unreadable_files count this pass."""
         w, h = self.camera.width, self.camera.height
         self._reset_stats()
         self.unreadable_files = []
+        self.unreadable = []
         for seq, ((t_ns, ts, rel, _line), j) in enumerate(zip(self.rgb_index, self.pairs, strict=True)):
             if self._closed:
                 return
-            rgb = cv2.imread(str(self.root / rel), cv2.IMREAD_COLOR)
-            if rgb is None or rgb.shape[:2] != (h, w):
-                self._bad(rel)
+            rgb, why = self._read_image(rel, cv2.IMREAD_COLOR)
+            if rgb is not None and rgb.shape[:2] != (h, w):
+                rgb, why = None, f"{rgb.shape[1]}x{rgb.shape[0]}, rig.json says {w}x{h}"
+            if rgb is None:
+                self._bad(rel, why)
                 continue
             depth = None
             skew = None
@@ -302,9 +349,11 @@ class FolderSource(SourceCounters):
                 self._stats["unpaired"] += 1
             else:
                 t_d, _ts_d, rel_d, _ = self.depth_index[j]
-                raw = cv2.imread(str(self.root / rel_d), cv2.IMREAD_UNCHANGED)
-                if raw is None or raw.dtype != np.uint16 or raw.shape != (h, w):
-                    self._bad(rel_d)
+                raw, why = self._read_image(rel_d, cv2.IMREAD_UNCHANGED)
+                if raw is not None:
+                    why = _depth_mismatch(raw, w, h)
+                if why:
+                    self._bad(rel_d, why)
                 else:
                     depth = raw.astype(np.float32)
                     depth *= np.float32(self.depth_unit_mm)
@@ -312,6 +361,33 @@ class FolderSource(SourceCounters):
             self._stats["frames"] += 1
             yield Frame(rgb, depth, t_ns, seq, self.camera, depth_skew_ns=skew,
                         extra={"t_text": ts, "rgb_path": rel})
+
+
+def _decode(data: bytes, flags: int) -> tuple[np.ndarray | None, str]:
+    """cv2.imdecode with OpenCV's logger silenced for the call: a broken file is counted and named
+    once by the caller, not announced by OpenCV in lines of its own."""
+    log = cv2.utils.logging
+    level = log.setLogLevel(log.LOG_LEVEL_SILENT)
+    try:
+        img = cv2.imdecode(np.frombuffer(data, np.uint8), flags)
+    except cv2.error:
+        img = None
+    finally:
+        log.setLogLevel(level)
+    if img is None:
+        return None, "not an image OpenCV can decode"
+    return img, ""
+
+
+def _depth_mismatch(raw: np.ndarray, w: int, h: int) -> str:
+    """Why a decoded depth image is not a depth map of this rig ("" when it is)."""
+    if raw.dtype != np.uint16:
+        return f"{raw.dtype.itemsize * 8}-bit, depth must be 16-bit"
+    if raw.ndim != 2:
+        return f"{raw.shape[2]} channels, depth must be one"
+    if raw.shape != (h, w):
+        return f"{raw.shape[1]}x{raw.shape[0]}, rig.json says {w}x{h}"
+    return ""
 
 
 def read_truth_csv(path: str | Path) -> dict[str, np.ndarray]:

@@ -32,6 +32,10 @@ class TransportError(OSError):
     """The port is gone or cannot be opened; the message is one line naming it."""
 
 
+class PortInUse(TransportError):
+    """udpin: another process is bound to the port (a second `aerodisp run`, mavlink-router, a GCS)."""
+
+
 @dataclass(frozen=True)
 class Endpoint:
     kind: str  # udpin | udpout | serial | pty | fd
@@ -166,14 +170,27 @@ class UdpTransport(Transport):
 
     def _open(self) -> None:
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
-        if self.ep.kind == "udpin":
-            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            s.bind((self.ep.host, self.local_port or self.ep.port))
-        else:
-            s.bind(("0.0.0.0" if self.ep.host not in ("127.0.0.1", "localhost") else "127.0.0.1",
-                    self.local_port))
-        self.local_port = s.getsockname()[1]
+        try:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+            if self.ep.kind == "udpin":
+                # No SO_REUSEADDR: with it a second process binds the same port and the two silently
+                # share (or steal) the autopilot's datagrams. A UDP port has no TIME_WAIT, so a reopen
+                # binds again without it.
+                port = self.local_port or self.ep.port
+                try:
+                    s.bind((self.ep.host, port))
+                except OSError as e:
+                    if e.errno == errno.EADDRINUSE:
+                        raise PortInUse(f"{self.ep}: port in use: another process (a second aerodisp run, "
+                                        f"mavlink-router, a ground station) is bound to UDP {port}") from None
+                    raise
+            else:
+                s.bind(("0.0.0.0" if self.ep.host not in ("127.0.0.1", "localhost") else "127.0.0.1",
+                        self.local_port))
+            self.local_port = s.getsockname()[1]
+        except BaseException:
+            s.close()
+            raise
         self._sock = s
 
     def fileno(self) -> int:

@@ -3,31 +3,39 @@
 CSV: `t_s,target,x_mm,y_mm,z_mm,valid`, one row per rgb.txt line and [[roi]] target, in the
 folder's order; t_s verbatim from rgb.txt; an axis not measured is empty; valid = 1 when all three
 are present. A frame that cannot be read still gets its rows (empty, valid 0) and is counted.
+
+On stderr: the unreadable images, once per reason, counted and named; a target never found; and
+when not one row is valid, why, with exit code 1 (the CSV is still written: it says which frames
+were there). Bad arguments and malformed folders: one line, exit 2.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import errno
 import sys
 from pathlib import Path
 
 from aerodisp.config import MeasureConfig
 
 HEADER = "t_s,target,x_mm,y_mm,z_mm,valid\n"
+NAMED_PER_REASON = 3  # unreadable files named per reason; the rest are counted
 
 
 def _fmt(v: float | None) -> str:
     return "" if v is None else f"{v:.4f}"
 
 
-def rows_for(t_text: str, samples, names: list[str]) -> list[str]:
+def rows_for(t_text: str, samples, names: list[str], valid_count: dict[str, int] | None = None) -> list[str]:
     by_name = {s.name: s for s in samples}
     out = []
     for n in names:
         s = by_name.get(n)
         xyz = (s.x_mm, s.y_mm, s.z_mm) if s is not None else (None, None, None)
         valid = int(all(v is not None for v in xyz))
+        if valid_count is not None:
+            valid_count[n] += valid
         out.append(f"{t_text},{n},{_fmt(xyz[0])},{_fmt(xyz[1])},{_fmt(xyz[2])},{valid}\n")
     return out
 
@@ -44,15 +52,20 @@ def run_measure(folder: str | Path, out: str | Path, method: str = "pose", cfg: 
     names = [r.name for r in spec.rois]
     index = src.rgb_index
     out = Path(out)
+    if out.is_dir():
+        raise IsADirectoryError(errno.EISDIR, "is a directory, --out names the CSV file", str(out))
     tmp = out.with_name(out.name + ".part")
     next_seq = 0
+    valid = dict.fromkeys(names, 0)
+    board_frames = 0
     with tmp.open("w") as f:
         f.write(HEADER)
         for frame in src.frames():
             for k in range(next_seq, frame.seq):  # frames the source could not read
                 f.writelines(rows_for(index[k][1], [], names))
             m = pipe.process(frame)
-            f.writelines(rows_for(frame.extra["t_text"], m.targets, names))
+            board_frames += bool(m.board_ok)
+            f.writelines(rows_for(frame.extra["t_text"], m.targets, names, valid))
             next_seq = frame.seq + 1
         for k in range(next_seq, len(index)):
             f.writelines(rows_for(index[k][1], [], names))
@@ -60,7 +73,37 @@ def run_measure(folder: str | Path, out: str | Path, method: str = "pose", cfg: 
     st = src.stats
     return {"frames": len(index), "measured": pipe.frames, "unreadable": st["unreadable"],
             "unpaired": st["unpaired"], "unreadable_files": list(src.unreadable_files),
+            "unreadable_why": list(src.unreadable), "board_frames": board_frames,
+            "locked_frames": dict(zip(names, pipe.locked_frames, strict=True)), "valid_rows": valid,
             "lock_pct": {n: 100.0 * k / max(len(index), 1) for n, k in zip(names, pipe.locked_frames, strict=True)}}
+
+
+def problems(s: dict) -> tuple[list[str], str | None]:
+    """(warnings, why nothing was measured or None) for a run_measure summary: lines for stderr."""
+    warnings = []
+    by_why: dict[str, list[str]] = {}
+    for rel, why in s["unreadable_why"]:
+        by_why.setdefault(why, []).append(rel)
+    for why, rels in by_why.items():
+        named = ", ".join(rels[:NAMED_PER_REASON]) + (f" and {len(rels) - NAMED_PER_REASON} more"
+                                                       if len(rels) > NAMED_PER_REASON else "")
+        warnings.append(f"{len(rels)} unreadable image(s), {why}: {named}")
+    n_frames, n_read = s["frames"], s["measured"]
+    if n_read and not s["board_frames"]:
+        warnings.append(f"reference board never found in {n_read} frames read: no displacement without it")
+    elif n_read:
+        for name, k in s["locked_frames"].items():
+            if k == 0:
+                warnings.append(f"target {name}: never found in {n_read} frames read")
+    if n_frames == 0:
+        return warnings, "rgb.txt lists no frames"
+    if n_read == 0:
+        return warnings, f"none of the {n_frames} frames could be read"
+    if not any(s["valid_rows"].values()):
+        return warnings, (f"not one target measured on all three axes in {n_read} frames read"
+                          + (" (no depth: depth images unreadable)" if any(rel.startswith("depth")
+                                                                         for rel, _ in s["unreadable_why"]) else ""))
+    return warnings, None
 
 
 def _cmd(args: argparse.Namespace) -> int:
@@ -71,9 +114,18 @@ def _cmd(args: argparse.Namespace) -> int:
     except CaptureError as e:
         print(f"aerodisp measure: {e}", file=sys.stderr)
         return 2
+    except OSError as e:  # --out where no file can be written
+        print(f"aerodisp measure: {args.out}: cannot write the CSV: {e.strerror}", file=sys.stderr)
+        return 2
     locks = " ".join(f"{n}={v:.1f}%" for n, v in s["lock_pct"].items())
     print(f"measure: {s['frames']} frames, {s['unreadable']} unreadable, {s['unpaired']} unpaired, "
           f"lock {locks} -> {args.out}")
+    warnings, nothing = problems(s)
+    for w in warnings:
+        print(f"aerodisp measure: warning: {w}", file=sys.stderr)
+    if nothing is not None:
+        print(f"aerodisp measure: measured nothing: {nothing}", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -17,6 +17,7 @@ import signal
 import sys
 from pathlib import Path
 
+from aerodisp.argtypes import POSITIVE_S, bounded_int, finite_float
 from aerodisp.config import ConfigError, PayloadConfig, SimAutopilotConfig, load_payload_config
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[3] / "services" / "aerodisp.toml"
@@ -30,21 +31,23 @@ def register(sim_sub) -> None:
                                        "serial:DEV:BAUD")
     p.add_argument("--gcs", help="ground-station link (udpout:127.0.0.1:14550), or 'none'")
     p.add_argument("--scenario", help="scenario file: its [uav] section and seed drive the trajectory")
-    p.add_argument("--seed", type=int, help="trajectory seed (default: the scenario's, else 1)")
-    p.add_argument("--epoch-ns", type=int, help="host CLOCK_MONOTONIC ns of trajectory t = 0 (default: now)")
-    p.add_argument("--drift-m", type=float, help="UAV hover drift bound per axis (without --scenario)")
-    p.add_argument("--wobble-deg", type=float, help="attitude wobble bound per axis (without --scenario)")
-    p.add_argument("--system-id", type=int)
-    p.add_argument("--boot-age-s", type=float, help="boot clock at start, s")
-    p.add_argument("--drift-ppm", type=float, help="boot clock drift against the host clock")
-    p.add_argument("--jitter-ms", type=float, help="delay each sent packet by 0..MS (order kept)")
+    p.add_argument("--seed", type=bounded_int(0), help="trajectory seed (default: the scenario's, else 1)")
+    p.add_argument("--epoch-ns", type=bounded_int(0), help="host CLOCK_MONOTONIC ns of trajectory t = 0 (default: now)")
+    p.add_argument("--drift-m", type=finite_float(0.0), help="UAV hover drift bound per axis (without --scenario)")
+    p.add_argument("--wobble-deg", type=finite_float(0.0), help="attitude wobble bound per axis (without --scenario)")
+    p.add_argument("--system-id", type=bounded_int(1, 255))
+    p.add_argument("--boot-age-s", type=finite_float(0.0, 1e6), help="boot clock at start, s")
+    p.add_argument("--drift-ppm", type=finite_float(-500.0, 500.0), help="boot clock drift against the host clock")
+    p.add_argument("--jitter-ms", type=finite_float(0.0, 100.0), help="delay each sent packet by 0..MS (order kept)")
     p.add_argument("--no-gps-time", action="store_true", help="SYSTEM_TIME without UTC (no GPS fix)")
     p.add_argument("--no-message-interval", action="store_true",
                    help="answer SET_MESSAGE_INTERVAL with UNSUPPORTED (only REQUEST_DATA_STREAM works)")
-    p.add_argument("--reboot-at", type=float, action="append", default=[], metavar="S",
+    p.add_argument("--reboot-at", type=finite_float(0.0), action="append", default=[], metavar="S",
                    help="simulate a reboot S seconds after start (repeatable; SIGUSR1 also reboots)")
     p.add_argument("--truth-out", help="append JSON lines: boot clock origin, drift, epoch, ports")
-    p.add_argument("--duration", type=float, help="stop after S seconds")
+    p.add_argument("--duration", type=POSITIVE_S, help="stop after S seconds")
+    p.add_argument("--parent-pid", type=bounded_int(1), metavar="PID",
+                   help="exit when process PID ends, however it ends (set by `aerodisp run`)")
     p.set_defaults(func=run)
 
 
@@ -88,14 +91,21 @@ def build_params(args):
 
 
 def run(args) -> int:
+    if args.parent_pid is not None:
+        from aerodisp.supervisor.orphan import exit_with_parent
+
+        exit_with_parent(args.parent_pid)
     from aerodisp.mavlink.transport import TransportError
     from aerodisp.sim.autopilot import SimAutopilot
 
-    params = build_params(args)
     try:
+        params = build_params(args)
         ap = SimAutopilot(params)
     except (TransportError, ValueError) as e:
         print(f"aerodisp sim autopilot: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:  # --truth-out where nothing can be written
+        print(f"aerodisp sim autopilot: {e.filename}: {e.strerror}", file=sys.stderr)
         return 2
     signal.signal(signal.SIGUSR1, lambda *_: ap.request_reboot())
     signal.signal(signal.SIGTERM, lambda *_: ap.request_stop())

@@ -14,6 +14,8 @@ import sys
 import time
 from collections.abc import Callable
 
+from aerodisp.argtypes import POSITIVE_S, bounded_int, finite_float
+
 EXTRA_SIM_COMMANDS: list[Callable] = []
 
 DEFAULT_EPOCH_S = 1000.0  # synthetic monotonic epoch of recorded folders
@@ -27,8 +29,8 @@ def register(subparsers) -> None:
     r = sim_sub.add_parser("record", help="render a scenario into a frame folder (faster than real time)")
     r.add_argument("dir", help="output folder (created)")
     _common(r)
-    r.add_argument("--duration", type=float, help="seconds to record (default: the scenario's duration_s)")
-    r.add_argument("--epoch-s", type=float, default=DEFAULT_EPOCH_S,
+    r.add_argument("--duration", type=POSITIVE_S, help="seconds to record (default: the scenario's duration_s)")
+    r.add_argument("--epoch-s", type=finite_float(0.0, 1e9), default=DEFAULT_EPOCH_S,
                    help=f"monotonic time of the trajectory's t=0 in s (default {DEFAULT_EPOCH_S})")
     r.add_argument("--force", action="store_true", help="overwrite a recording already in DIR")
     r.set_defaults(func=_record)
@@ -36,7 +38,7 @@ def register(subparsers) -> None:
     o = sim_sub.add_parser("render-one", help="render one frame to a PNG (and its depth to a 16-bit PNG)")
     o.add_argument("out", help="colour PNG to write")
     _common(o)
-    o.add_argument("--t", type=float, default=0.0, help="instant in s since the trajectory's t=0")
+    o.add_argument("--t", type=finite_float(0.0, 1e6), default=0.0, help="instant in s since the trajectory's t=0")
     o.add_argument("--depth-out", help="16-bit depth PNG (0.2 mm units) to write")
     o.set_defaults(func=_render_one)
 
@@ -58,7 +60,7 @@ def register(subparsers) -> None:
 
 def _common(p) -> None:
     p.add_argument("--scenario", required=True, help="scenario file (hw/scenarios/*.toml)")
-    p.add_argument("--seed", type=int, help="override the scenario's seed")
+    p.add_argument("--seed", type=bounded_int(0), help="override the scenario's seed")
     p.add_argument("--camera", help="camera profile (hw/cameras/*.toml) instead of the scenario's")
 
 
@@ -69,6 +71,7 @@ def _load(args):
 
 
 def _record(args) -> int:
+    from aerodisp.capture.base import CaptureError
     from aerodisp.capture.folder import FolderWriter
     from aerodisp.capture.sim import SimSource
 
@@ -76,9 +79,16 @@ def _record(args) -> int:
     src = SimSource(sc, seed=args.seed, realtime=False, epoch_ns=int(round(args.epoch_s * 1e9)),
                     duration_s=args.duration)
     t0 = time.monotonic()
-    with FolderWriter(args.dir, src.camera, targets_toml=src.targets_toml_text(), overwrite=args.force) as w:
-        for frame in src.frames():
-            w.write(frame)
+    try:
+        with FolderWriter(args.dir, src.camera, targets_toml=src.targets_toml_text(), overwrite=args.force) as w:
+            for frame in src.frames():
+                w.write(frame)
+    except OSError as e:  # an index file (a full disk): what was written before stays readable
+        print(f"aerodisp sim record: {e.filename or args.dir}: write failed: {e.strerror}", file=sys.stderr)
+        return 2
+    except CaptureError as e:  # FolderError (not a folder, already a recording), a PNG not written
+        print(f"aerodisp sim record: {e}", file=sys.stderr)
+        return 2
     dt = time.monotonic() - t0
     st = src.stats
     print(f"sim record: {st['frames']} frames ({st['dropped']} dropped) of {sc.name} at "
@@ -88,7 +98,6 @@ def _record(args) -> int:
 
 
 def _render_one(args) -> int:
-    import cv2
     import numpy as np
 
     from aerodisp.capture.folder import DEFAULT_DEPTH_UNIT_MM, depth_to_png
@@ -97,13 +106,32 @@ def _render_one(args) -> int:
     sc = _load(args)
     rend = Renderer(sc, args.seed)
     out = rend.render(args.t, np.random.default_rng(args.seed or 0))
-    if not cv2.imwrite(args.out, out.rgb):
-        print(f"aerodisp: cannot write {args.out}", file=sys.stderr)
-        return 1
-    if args.depth_out and out.depth_mm is not None:
-        cv2.imwrite(args.depth_out, depth_to_png(out.depth_mm, DEFAULT_DEPTH_UNIT_MM))
+    why = _write_png(args.out, out.rgb)
+    if why is None and args.depth_out and out.depth_mm is not None:
+        why = _write_png(args.depth_out, depth_to_png(out.depth_mm, DEFAULT_DEPTH_UNIT_MM))
+    if why is not None:
+        print(f"aerodisp sim render-one: {why}", file=sys.stderr)
+        return 2
     print(f"sim render-one: {args.out} at t={args.t} s, camera at {np.round(out.cam_pos_board_mm, 1).tolist()} mm")
     return 0
+
+
+def _write_png(path: str, img) -> str | None:
+    """Encode in memory, then write the file ourselves: cv2.imwrite says only False (or prints a
+    warning) where the OS would say why. The reason, or None when written."""
+    import cv2
+
+    if not path.lower().endswith(".png"):
+        return f"{path}: must end in .png"
+    ok, buf = cv2.imencode(".png", img)
+    if not ok:
+        return f"{path}: cannot encode PNG"
+    try:
+        with open(path, "wb") as f:
+            f.write(buf.tobytes())
+    except OSError as e:
+        return f"{path}: cannot write: {e.strerror}"
+    return None
 
 
 def _info(args) -> int:

@@ -6,6 +6,8 @@ import argparse
 import dataclasses
 from pathlib import Path
 
+from aerodisp.argtypes import POSITIVE_S
+
 DEFAULT_CONFIG = Path(__file__).resolve().parents[3] / "services" / "aerodisp.toml"
 
 
@@ -16,7 +18,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                                    "starts a segment).")
     p.add_argument("--config", default=str(DEFAULT_CONFIG), help="payload config TOML (default: %(default)s)")
     p.add_argument("--rig", choices=("sim", "oak", "replay"), help="override rig.kind from the config")
-    p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    p.add_argument("--duration", type=POSITIVE_S, metavar="S", help="stop after S seconds")
     p.add_argument("--log-dir", metavar="DIR", help="where segments go (default: $STATE_DIRECTORY/logs, else "
                                                    "logbook.log_dir)")
     p.add_argument("--no-mavlink", action="store_true", help="run without the autopilot link")
@@ -31,8 +33,5 @@ def _run(args: argparse.Namespace) -> int:
     if args.no_mavlink:
         cfg = dataclasses.replace(cfg, mavlink=dataclasses.replace(cfg.mavlink, enabled=False))
     rig = args.rig or cfg.rig.kind
-    if args.duration is not None and args.duration <= 0:
-        print(f"aerodisp run: --duration: must be > 0, got {args.duration}")
-        return 2
     payload = Payload(cfg, rig, default_log_dir(cfg, args.log_dir), args.duration)
     return payload.run()

@@ -7,7 +7,12 @@ watches them, restarts what dies, and tells systemd it is alive.
 
 The measurement loop runs on its own thread and never waits on I/O: the recorder and the downlink
 only queue. On the simulated rig the supervisor also runs the simulated autopilot as a child
-process in its own process group slot (same group, so a kill of the group takes it too).
+process in the same process group (a kill of the group takes it too); the child also asks the
+kernel for SIGTERM when its parent dies (PR_SET_PDEATHSIG), so a SIGKILL of the payload alone, or a
+crash, leaves no autopilot behind holding its ports.
+
+What is wrong at start ends the run at start, with one line and exit 2: a config error, a log
+directory that cannot be written, a MAVLink UDP port another process holds.
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ from typing import Any
 from aerodisp import __version__
 from aerodisp.capture.base import CaptureError, FrameSource
 from aerodisp.config import ConfigError, PayloadConfig
+from aerodisp.mavlink.transport import PortInUse
 from aerodisp.messages import (
     LOCK_LOCKED,
     SEV_CRITICAL,
@@ -64,6 +70,28 @@ def _read_text(path: Path) -> str:
         return ""
 
 
+def probe_log_dir(log_dir: Path) -> str | None:
+    """Why segments cannot be written under log_dir (None: they can). Creates the folder, then creates,
+    fsyncs and removes a file in it: what the recorder does first, asked before anything starts, so a
+    read-only card or a path that is a file stops the run at start instead of "recording refused"."""
+    probe = log_dir / f".aerodisp-probe-{os.getpid()}"
+    try:
+        log_dir.mkdir(parents=True, exist_ok=True)
+        fd = os.open(probe, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        probe.unlink()
+    except FileExistsError as e:
+        if Path(e.filename or log_dir).is_dir():
+            return f"{e.filename}: left over from another run, remove it"
+        return f"{e.filename}: not a directory"
+    except OSError as e:
+        return f"{e.filename or log_dir}: {e.strerror}"
+    return None
+
+
 class Payload:
     def __init__(self, cfg: PayloadConfig, rig: str, log_dir: Path, duration_s: float | None = None,
                  out=sys.stderr):
@@ -91,6 +119,7 @@ class Payload:
         self._pipeline = None
         self.config_error = ""
         self._last_summary = None
+        self._shut_down = False
 
     # ------------------------------------------------------------------ building
     def _make_source(self) -> FrameSource:
@@ -139,7 +168,7 @@ class Payload:
         cmd = [sys.executable, "-m", "aerodisp", "sim", "autopilot",
                "--scenario", str(self.cfg.resolve(self.cfg.rig.scenario)),
                "--seed", str(self.cfg.rig.seed), "--epoch-ns", str(self.epoch_ns),
-               "--companion", sa.companion, "--gcs", sa.gcs]
+               "--companion", sa.companion, "--gcs", sa.gcs, "--parent-pid", str(os.getpid())]
         self._autopilot = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                                            stderr=subprocess.PIPE, text=True)
 
@@ -149,20 +178,33 @@ class Payload:
         self.source = self._make_source()
         self._pipeline, targets = self._make_pipeline(self.source)
         self.stats.total = len(targets.rois)
+        if self.cfg.mavlink.enabled:
+            self._bind_mavlink()  # before a segment is opened: a port in use stops the run with nothing recorded
         if self.cfg.logbook.enabled:
-            self.log_dir.mkdir(parents=True, exist_ok=True)
             self.recorder = Recorder(self.cfg.logbook, self.log_dir, self._session(), on_event=self.publish_event)
             self.bus.subscribe(self.recorder.put)
         if self.cfg.mavlink.enabled:
             self._build_mavlink([r.name for r in targets.rois])
 
-    def _build_mavlink(self, roi_names: list[str]) -> None:
+    def _bind_mavlink(self) -> None:
+        """Open the autopilot port now. A UDP port another process holds fails here (PortInUse),
+        before this run's simulated autopilot could send into the other run. Anything else (a
+        serial adapter not plugged in yet) the link retries with backoff once started."""
         from aerodisp.mavlink.link import AutopilotLink
+        from aerodisp.mavlink.transport import TransportError
 
+        self.link = AutopilotLink(self.cfg.mavlink, on_record=self._on_link_record)
+        try:
+            self.link.transport.open()
+        except PortInUse:
+            raise
+        except TransportError:
+            pass
+
+    def _build_mavlink(self, roi_names: list[str]) -> None:
+        mc = self.cfg.mavlink
         if self.rig == "sim":
             self._start_autopilot_sim()
-        mc = self.cfg.mavlink
-        self.link = AutopilotLink(mc, on_record=self._on_link_record)
         if self.recorder is not None:
             from aerodisp.mavlink.camera import CameraComponent, CameraInfo
 
@@ -328,14 +370,29 @@ class Payload:
 
     # ------------------------------------------------------------------ lifecycle
     def run(self) -> int:
+        """Build, run until the duration, a signal or the end of a finite source, and stop; whatever
+        ends it (an exception included) stops every service and the autopilot child."""
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: self.stop_event.set())
+        if self.cfg.logbook.enabled:
+            why = probe_log_dir(self.log_dir)
+            if why is not None:
+                print(f"aerodisp run: log directory {self.log_dir}: cannot write there: {why}", file=sys.stderr)
+                return 2
         try:
-            self._build()
-        except CaptureError as e:
-            print(f"aerodisp: camera: {e}", file=sys.stderr)
+            try:
+                self._build()
+            except CaptureError as e:
+                print(f"aerodisp: camera: {e}", file=sys.stderr)
+                return 3
+            except PortInUse as e:
+                print(f"aerodisp run: {e}", file=sys.stderr)
+                return 2
+            return self._run_built()
+        finally:
             self.shutdown()
-            return 3
+
+    def _run_built(self) -> int:
         if self.recorder is not None and self.cfg.logbook.record_on_start:
             ok, why = self.recorder.start_segment("start")
             if not ok:
@@ -370,7 +427,6 @@ class Payload:
                 self.notifier.status(text)
                 next_health = now + 1.0
         self.notifier.stopping()
-        self.stop_event.set()
         self.shutdown()
         if self.out.isatty():
             self.out.write("\n")
@@ -382,27 +438,41 @@ class Payload:
         return 0
 
     def shutdown(self) -> None:
+        """Stop everything built so far; safe to call again (run's finally calls it after a normal stop)."""
         self.stop_event.set()
-        if self.source is not None:
+        if self._shut_down:
+            return
+        self._shut_down = True
+        try:
+            if self.source is not None:
+                try:
+                    self.source.close()
+                except Exception:  # noqa: BLE001
+                    pass
+            if self._measure_thread is not None:
+                self._measure_thread.join(timeout=5.0)
+            if self.recorder is not None:
+                try:
+                    self.recorder.stop_segment("stop")
+                finally:
+                    self.recorder.close()
+        finally:
             try:
-                self.source.close()
-            except Exception:  # noqa: BLE001
-                pass
-        if self._measure_thread is not None:
-            self._measure_thread.join(timeout=5.0)
-        if self.recorder is not None:
-            try:
-                self.recorder.stop_segment("stop")
+                if self.link is not None:
+                    self.link.stop()
             finally:
-                self.recorder.close()
-        if self.link is not None:
-            self.link.stop()
-        if self._autopilot is not None and self._autopilot.poll() is None:
-            self._autopilot.terminate()
-            try:
-                self._autopilot.wait(timeout=3.0)
-            except subprocess.TimeoutExpired:
-                self._autopilot.kill()
+                self._stop_autopilot()
+
+    def _stop_autopilot(self) -> None:
+        p = self._autopilot
+        if p is None or p.poll() is not None:
+            return
+        p.terminate()
+        try:
+            p.wait(timeout=3.0)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait(timeout=3.0)
 
 
 def default_log_dir(cfg: PayloadConfig, cli_log_dir: str | None) -> Path:
