@@ -16,7 +16,6 @@ from pathlib import Path
 
 PINNED = ("numpy", "opencv-python-headless", "scipy", "pymavlink", "mavsdk", "pyserial", "zstandard", "mcap",
           "depthai", "PyWavelets", "matplotlib", "isal", "numba", "orjson")
-KERNELS_CACHED_S = 3.0  # loading the compiled kernels from numba's cache takes well under this
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -50,8 +49,10 @@ def _checks(args: argparse.Namespace):
     free_mb = usage.free / 1e6
     state = "ok" if free_mb > cfg.logbook.reserve_mb * 5 else ("warn" if free_mb > cfg.logbook.reserve_mb else "FAIL")
     yield state, "storage", f"{log_dir}: {free_mb:.0f} MB free (reserve {cfg.logbook.reserve_mb:.0f} MB)"
-    writable = os.access(probe, os.W_OK)
-    yield ("ok" if writable else "FAIL"), "log dir writable", str(probe)
+    # os.access alone says yes to root on a card mounted read-only
+    read_only = bool(os.statvfs(probe).f_flag & os.ST_RDONLY)
+    writable = os.access(probe, os.W_OK) and not read_only
+    yield ("ok" if writable else "FAIL"), "log dir writable", str(probe) + (" (read-only filesystem)" if read_only else "")
     link = cfg.mavlink.autopilot
     if "serial" in link or link.startswith("/dev/"):
         dev = next((part for part in link.split(":") if part.startswith("/dev/")), link)
@@ -72,7 +73,8 @@ def _checks(args: argparse.Namespace):
 
 def _kernels_check() -> tuple[str, str, str]:
     """The measurement's compiled kernels: loaded from the cache, or compiled now (and cached, if the
-    cache directory is writable: a second `doctor` then says so)."""
+    cache directory is writable: a second `doctor` then says so). Told apart by numba's own cache
+    counters, not by how long it took (a busy board is slow either way)."""
     t0 = time.monotonic()
     try:
         from aerodisp.measure import kernels
@@ -81,11 +83,13 @@ def _kernels_check() -> tuple[str, str, str]:
     except Exception as e:  # any failure to build them is what this check reports
         return "FAIL", "measurement kernels", f"{type(e).__name__}: {e}"
     dt = time.monotonic() - t0
+    stats = [v.stats for v in vars(kernels).values() if hasattr(getattr(v, "stats", None), "cache_misses")]
+    compiled = sum(sum(st.cache_misses.values()) for st in stats)
     where = os.environ.get("NUMBA_CACHE_DIR") or "next to the package (__pycache__)"
-    if dt < KERNELS_CACHED_S:
+    if not compiled:
         return "ok", "measurement kernels", f"loaded from the cache in {dt:.1f} s ({where})"
-    return "warn", "measurement kernels", (f"compiled now in {dt:.0f} s; if the next run says so again the cache "
-                                           f"({where}) is not writable: set NUMBA_CACHE_DIR")
+    return "warn", "measurement kernels", (f"{compiled} compiled now in {dt:.0f} s; if the next run says so again "
+                                           f"the cache ({where}) is not writable: set NUMBA_CACHE_DIR")
 
 
 def _doctor(args: argparse.Namespace) -> int:

@@ -121,7 +121,7 @@ BASES = {
 }
 BASE_RUNS = {"logs serve", "logs pull", "bench"}  # serve runs until stopped; pull has no server to pull from; bench would run benchmarks
 CHECKLIST = {"doctor"}  # reports a bad config as a FAIL line on stdout, exit 1
-TIMEOUT_S = 45.0
+TIMEOUT_S = 30.0  # a command that accepted a bad value and runs on (a server) is stopped here
 
 
 def role(leaf: str, action: argparse.Action) -> str:

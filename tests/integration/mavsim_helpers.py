@@ -121,8 +121,9 @@ class SentCounter:
     transport write (the real one still sends), so a test compares what arrived with what was sent
     in the same interval instead of with a nominal rate a busy machine may not deliver."""
 
-    def __init__(self, ap: SimAutopilot, link_name: str = "companion"):
+    def __init__(self, ap: SimAutopilot, link_name: str = "companion", keep: bool = False):
         self.n: dict[str, int] = {}
+        self.frames: list[bytes] = []  # with keep: every frame sent, in order
         transport = ap.link(link_name).t
         write = transport.write
 
@@ -131,6 +132,8 @@ class SentCounter:
             if ok:
                 name = _msg_name(data)
                 self.n[name] = self.n.get(name, 0) + 1
+                if keep:
+                    self.frames.append(bytes(data))
             return ok
 
         transport.write = counting_write
@@ -149,3 +152,18 @@ def _msg_name(frame: bytes) -> str:
         return "?"
     cls = mavlink2.mavlink_map.get(msg_id)
     return cls.msgname if cls is not None else f"#{msg_id}"
+
+
+def median_step_ms(msgs) -> float:
+    """Median time_boot_ms step between consecutive messages: the stream's interval on the sender's
+    own clock, which a late wake-up now and then does not move."""
+    stamps = [m.time_boot_ms for m in msgs]
+    steps = sorted(b - a for a, b in zip(stamps, stamps[1:], strict=False))
+    return float(steps[len(steps) // 2]) if steps else float("nan")
+
+
+def seq_gaps(msgs) -> int:
+    """Packets missing between consecutive messages of one sender, from its MAVLink sequence numbers
+    (one counter per link and sender): 0 when every packet it sent arrived."""
+    seqs = [m.get_seq() for m in msgs]
+    return sum((b - a - 1) % 256 for a, b in zip(seqs, seqs[1:], strict=False))

@@ -5,16 +5,17 @@ from __future__ import annotations
 
 import time
 
-import pytest
-from mavsim_helpers import link_and_sim, wait_until
+from mavsim_helpers import SentCounter, link_and_sim, wait_until
 
 from aerodisp import messages
+from aerodisp.mavlink import mavlink2
 from aerodisp.timebase import now_ns
 
 
 def test_reboot_detected_streams_requested_again_and_flowing():
     with link_and_sim(boot_age_s=120.0) as (link, ap, records, cnt):
         cnt.keep = True
+        sent = SentCounter(ap)
         assert wait_until(lambda: link.timesync.synced and cnt.get("ATTITUDE_QUATERNION") > 20, 5.0)
         sent_before = link.requester.requests_sent
         t_reboot = now_ns()
@@ -30,10 +31,19 @@ def test_reboot_detected_streams_requested_again_and_flowing():
         assert wait_until(lambda: len(new_boot("LOCAL_POSITION_NED")) >= 10, 4.0)
         assert link.requester.requests_sent > sent_before
         t0 = now_ns()
-        n0 = len(new_boot("ATTITUDE_QUATERNION"))
+        n0, s0 = len(new_boot("ATTITUDE_QUATERNION")), sent.get("ATTITUDE_QUATERNION")
         time.sleep(2.0)
-        rate = (len(new_boot("ATTITUDE_QUATERNION")) - n0) / ((now_ns() - t0) / 1e9)
-        assert rate == pytest.approx(50.0, rel=0.10)
+        dt_s = (now_ns() - t0) / 1e9
+        n_sent = sent.get("ATTITUDE_QUATERNION") - s0
+        wait_until(lambda: len(new_boot("ATTITUDE_QUATERNION")) - n0 >= n_sent, 1.0)  # the last in flight
+        n_got = len(new_boot("ATTITUDE_QUATERNION")) - n0
+        rate = n_got / dt_s
+        # asked again at 50 Hz, and all the autopilot sent since arrived (compared with what it sent
+        # over the same 2 s: a busy machine sends fewer, not a different verdict)
+        interval = ap.link("companion").intervals.get(mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION)
+        assert interval is not None and interval[0] == 20_000_000, interval
+        assert abs(n_got - n_sent) <= 2, (n_got, n_sent)
+        assert n_sent >= 0.5 * 50.0 * dt_s, (n_sent, dt_s)  # streaming (generous)
         # the time sync restarted on the new boot clock
         t = now_ns()
         est = link.timesync.to_boot_ns(t)

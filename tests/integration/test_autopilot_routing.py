@@ -4,7 +4,7 @@ ArduPilot's, command ACKs, per-link message intervals, and the REQUEST_DATA_STRE
 from __future__ import annotations
 
 import pytest
-from mavsim_helpers import RawPeer, link_and_sim, wait_until
+from mavsim_helpers import RawPeer, SentCounter, link_and_sim, wait_until
 
 from aerodisp.mavlink import mavlink2
 from aerodisp.timebase import now_ns
@@ -21,6 +21,7 @@ def gcs():
 
 def test_routing_acks_and_per_link_intervals(gcs):
     with link_and_sim(gcs=f"udpout:127.0.0.1:{gcs.port}") as (link, ap, _, cnt):
+        to_gcs = SentCounter(ap, "gcs")
         assert wait_until(lambda: link.status().state == "up", 3.0)
         gcs.pump(1.2)
         # the autopilot's own HEARTBEAT reaches a silent GCS link; the companion's does not
@@ -75,10 +76,13 @@ def test_routing_acks_and_per_link_intervals(gcs):
         versions = gcs.of("AUTOPILOT_VERSION")
         assert len(versions) == 1 and versions[0].capabilities & mavlink2.MAV_PROTOCOL_CAPABILITY_MAVLINK2
         # the interval was set for the GCS link only: ATTITUDE at 10 Hz there, none to the companion
-        t0 = now_ns()
+        t0, s0 = now_ns(), to_gcs.get("ATTITUDE")
         gcs.pump(1.5)
-        n_att = len(gcs.of("ATTITUDE", since_ns=t0))
-        assert n_att / ((now_ns() - t0) / 1e9) == pytest.approx(10.0, rel=0.15)
+        n_att, n_sent = len(gcs.of("ATTITUDE", since_ns=t0)), to_gcs.get("ATTITUDE") - s0
+        dt_s = (now_ns() - t0) / 1e9
+        assert ap.link("gcs").intervals[mavlink2.MAVLINK_MSG_ID_ATTITUDE][0] == 100_000_000  # 10 Hz, as asked
+        assert abs(n_att - n_sent) <= 2, (n_att, n_sent)  # what it sent there arrived (vs. its own count)
+        assert n_sent >= 0.5 * 10.0 * dt_s, (n_sent, dt_s)  # streaming (generous)
         assert cnt.get("ATTITUDE") == 0
         # TIMESYNC replies go back on the link that asked
         gcs.mav.timesync_send(0, 777)

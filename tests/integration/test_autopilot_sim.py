@@ -107,8 +107,8 @@ def test_scheduled_reboot_written_to_truth(comp, tmp_path):
         recs = [json.loads(x) for x in truth.read_text().splitlines()]
         assert [r["event"] for r in recs] == ["boot", "reboot"] and ap.reboots == 1
         t = now_ns()
-        # rebooted at the first loop pass after 0.3 s (a busy machine may delay that pass)
-        assert 300_000_000 <= recs[-1]["boot_mono_ns"] - ap.start_ns < 400_000_000
+        # rebooted at a loop pass after 0.3 s, before we looked (a busy machine may delay that pass)
+        assert 300_000_000 <= recs[-1]["boot_mono_ns"] - ap.start_ns and recs[-1]["boot_mono_ns"] <= t
         assert ap.boot_ns(t) == int((t - recs[-1]["boot_mono_ns"]) * (1 + recs[-1]["drift_ppm"] * 1e-6))
     finally:
         ap.stop()

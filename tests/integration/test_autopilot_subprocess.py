@@ -13,8 +13,7 @@ import time
 import tty
 
 import numpy as np
-import pytest
-from mavsim_helpers import Counter, angle_deg, link_cfg, wait_until
+from mavsim_helpers import Counter, angle_deg, link_cfg, median_step_ms, seq_gaps, wait_until
 
 from aerodisp.mavlink.link import AutopilotLink
 from aerodisp.sim.uav import UavParams, UavTrajectory
@@ -91,18 +90,25 @@ def test_subprocess_over_pty(tmp_path):
     tty.setraw(slave)
     link = AutopilotLink(link_cfg(autopilot=f"fd:{master}"))
     cnt = Counter()
+    cnt.keep = True
     link.add_handler(cnt)
     link.start()
     proc = spawn("--companion", f"pty:{os.ttyname(slave)}", "--jitter-ms", "0", "--truth-out", str(truth))
     try:
         assert wait_until(lambda: cnt.get("LOCAL_POSITION_NED") > 5, 10.0), link.status()
-        n0 = dict(cnt.n)
+        i0 = len(cnt.log)
         t0 = now_ns()
         time.sleep(2.5)
         dt_s = (now_ns() - t0) / 1e9
-        rate_q = (cnt.get("ATTITUDE_QUATERNION") - n0["ATTITUDE_QUATERNION"]) / dt_s
-        rate_l = (cnt.get("LOCAL_POSITION_NED") - n0["LOCAL_POSITION_NED"]) / dt_s
-        assert rate_q == pytest.approx(50.0, rel=0.10) and rate_l == pytest.approx(20.0, rel=0.10)
+        window = [m for _t, m in cnt.log[i0:]]
+        quat = [m for m in window if m.get_type() == "ATTITUDE_QUATERNION"]
+        pos = [m for m in window if m.get_type() == "LOCAL_POSITION_NED"]
+        # the child runs the asked intervals on its own boot clock (median step: a late wake-up of a
+        # busy machine does not move it), and every packet it sent arrived (no sequence gap)
+        assert 19 <= median_step_ms(quat) <= 22 and 49 <= median_step_ms(pos) <= 52, \
+            (median_step_ms(quat), median_step_ms(pos))
+        assert seq_gaps([m for m in window if m.get_srcComponent() == 1]) == 0
+        assert len(quat) >= 0.5 * 50.0 * dt_s and len(pos) >= 0.5 * 20.0 * dt_s, (len(quat), len(pos), dt_s)
         assert cnt.get("ATTITUDE") == 0
         t = now_ns()
         est, unc = link.timesync.to_boot_ns(t)

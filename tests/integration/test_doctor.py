@@ -2,6 +2,13 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
 from aerodisp.cli import main
 
 
@@ -15,7 +22,7 @@ def test_doctor_lists_packages_kernels_and_storage(tmp_path, capsys, monkeypatch
     for name in ("python", "numpy", "numba", "measurement kernels", "config", "storage", "log dir writable"):
         assert states.get(name) == "ok", (name, lines)
     kern = next(line for line in lines if "measurement kernels" in line)
-    assert float(kern.split(" in ")[1].split(" s")[0]) < 3.0  # from the cache `make` filled
+    assert "loaded from the cache" in kern, kern  # the cache `make` filled (numba's counters, not a time)
 
 
 def test_doctor_fails_on_a_bad_config(tmp_path, capsys):
@@ -25,3 +32,39 @@ def test_doctor_fails_on_a_bad_config(tmp_path, capsys):
     out = capsys.readouterr().out
     fail = [line for line in out.splitlines() if line.startswith("FAIL")]
     assert len(fail) == 1 and "config" in fail[0] and "window_scale" in fail[0] and "bad.toml" in fail[0]
+
+
+def _doctor_lines(env: dict, cfg: Path) -> list[str]:
+    r = subprocess.run([sys.executable, "-m", "aerodisp", "doctor", "--no-camera", "--config", str(cfg)],
+                       capture_output=True, text=True, timeout=300, env={**os.environ, **env})
+    assert "Traceback" not in r.stderr, r.stderr
+    return r.stdout.splitlines()
+
+
+def test_doctor_tells_compiled_from_cached_kernels_by_numba_counters(tmp_path):
+    """An empty NUMBA_CACHE_DIR: the kernels are compiled (warn), the next doctor loads them (ok)."""
+    cfg = tmp_path / "payload.toml"
+    cfg.write_text(f'[logbook]\nlog_dir = "{tmp_path / "logs"}"\n')
+    env = {"NUMBA_CACHE_DIR": str(tmp_path / "numba")}
+    first = next(ln for ln in _doctor_lines(env, cfg) if "measurement kernels" in ln)
+    assert first.startswith("warn") and "compiled now" in first, first
+    second = next(ln for ln in _doctor_lines(env, cfg) if "measurement kernels" in ln)
+    assert second.startswith("ok") and "loaded from the cache" in second, second
+
+
+def test_doctor_fails_a_log_dir_on_a_read_only_filesystem(tmp_path):
+    """Root passes os.access on a card mounted read-only; doctor looks at the mount too."""
+    ro = tmp_path / "card"
+    ro.mkdir()
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "ro,size=1m", "tmpfs", str(ro)], capture_output=True, text=True,
+                       timeout=10)
+    if r.returncode != 0:
+        pytest.skip(f"cannot mount a read-only tmpfs here: {r.stderr.strip() or r.returncode}")
+    try:
+        cfg = tmp_path / "payload.toml"
+        cfg.write_text(f'[logbook]\nlog_dir = "{ro}"\nreserve_mb = 0.0\n')
+        lines = _doctor_lines({"STATE_DIRECTORY": ""}, cfg)
+        line = next(ln for ln in lines if "log dir writable" in ln)
+        assert line.startswith("FAIL") and "(read-only filesystem)" in line, lines
+    finally:
+        subprocess.run(["umount", "-l", str(ro)], capture_output=True, timeout=10)

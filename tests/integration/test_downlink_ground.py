@@ -10,11 +10,14 @@ import threading
 import time
 
 import pytest
+from mavsim_helpers import SentCounter
 
 from aerodisp.config import DownlinkConfig, MavlinkConfig
+from aerodisp.ground.decode import GroundDecoder
+from aerodisp.mavlink import mavlink2 as m2
 from aerodisp.mavlink.downlink import Downlink
 from aerodisp.mavlink.link import AutopilotLink
-from aerodisp.messages import SEV_WARNING, Event, Health, Measurement, TargetSample
+from aerodisp.messages import SEV_WARNING, Event, Health, Measurement, Summary, TargetSample
 from aerodisp.sim.autopilot import SimAutopilot, SimAutopilotParams
 
 pytestmark = pytest.mark.timeout(60)
@@ -34,6 +37,7 @@ def test_ground_view_through_the_sim_autopilot():
         link.start()
         ap = SimAutopilot(SimAutopilotParams(companion=f"udpout:127.0.0.1:{link.local_port}",
                                              gcs=f"udpout:127.0.0.1:{gcs_port}", jitter_ms=1.0)).start()
+        to_ground = SentCounter(ap, "gcs", keep=True)
         lock = threading.Lock()
         d = Downlink(link.encoder(191), DownlinkConfig(summary_hz=2.0, window_s=4.0), NAMES)
 
@@ -55,7 +59,8 @@ def test_ground_view_through_the_sim_autopilot():
                         d.feed_health(Health(t_mono_ns=time.monotonic_ns(), camera_fps=30.0, frames=k,
                                              link_state=link.status().state, recording=True, targets_locked=3,
                                              targets_total=3))
-                    if t > 1.0 and not sent_event:
+                    # once the ground has spoken: the autopilot forwards only to links that have
+                    if t > 1.0 and not sent_event and ap.link("gcs").routes:
                         sent_event = d.event(Event(time.monotonic_ns(), SEV_WARNING, "track", "deck2 lost"))
                 k += 1
                 time.sleep(1 / 30)
@@ -70,7 +75,13 @@ def test_ground_view_through_the_sim_autopilot():
     assert ground.returncode == 0, err
     assert "[WARN] 1/191: track: deck2 lost" in out
     blocks = out.split("--- summary")[1:]
-    assert len(blocks) >= 6, out  # 2 Hz for 5 s, less the start-up
+    # every summary the autopilot forwarded to the ground was shown, and there were several (2 Hz for
+    # 5 s, less the start-up until the ground had spoken: generous)
+    dec, parser = GroundDecoder(), m2.MAVLink(None)
+    forwarded = [x for f in to_ground.frames for msg in parser.parse_buffer(f) or [] for x in dec.feed(msg, 0)
+                 if isinstance(x, Summary)]
+    assert len(blocks) == len(forwarded), (len(blocks), len(forwarded), to_ground.n)
+    assert len(blocks) >= 3, out
     last = blocks[-1].splitlines()
     assert any(line.startswith("health: fps 30.0") and "link up" in line and "REC" in line for line in last), last
     row = next(line for line in last if line.startswith("deck1"))

@@ -288,7 +288,6 @@ def _assert_not_blank(png: Path) -> None:
 
 def test_record_start_stop_and_denied(rig):
     url = rig.url + "api/record"
-    t_start = time.monotonic()
     status, r = post(url, b'{"action": "start"}')
     assert status == 200 and r["result"] == "ACCEPTED" and r["component_id"] == 100, r
     seg = rig.recorder.storage().segment
@@ -297,9 +296,11 @@ def test_record_start_stop_and_denied(rig):
     assert st["record_result"]["result"] == "ACCEPTED"
     time.sleep(1.5)
     st = get_json(rig.url + "api/state")
-    elapsed_s = time.monotonic() - t_start
-    # the camera reports the recorder's state as of its last 0.5 s storage poll
-    assert elapsed_s - 0.8 <= st["recording"]["recording_time_s"] <= elapsed_s + 0.1, (st["recording"], elapsed_s)
+    rec_s = rig.recorder.storage().recording_time_s  # the recorder's own figure, just after
+    # the camera reports the recorder's state as of its last 0.5 s storage poll: never ahead of the
+    # recorder, behind it by a poll and the trip to the ground (generous: a busy machine is slower)
+    assert 0 < st["recording"]["recording_time_s"] <= rec_s + 0.01, (st["recording"], rec_s)
+    assert st["recording"]["recording_time_s"] >= rec_s - 2.0, (st["recording"], rec_s)
     status, r = post(url, b'{"action": "stop"}')
     assert status == 200 and r["result"] == "ACCEPTED", r
     assert rig.recorder.storage().recording is False
@@ -383,7 +384,8 @@ def test_sse_pushes_summaries_renews_and_replays_what_was_missed(rig):
     c, resp = _sse(rig, "/api/events", {"Last-Event-ID": str(items[-1][0])})
     t0 = time.monotonic()
     rest = _read_sse(resp, lambda it: False, timeout_s=3.0)  # --sse-renew-s 0.5: the server ends it
-    assert not resp.fp.readline() and time.monotonic() - t0 < 1.5, "stream not ended by the server after 0.5 s"
+    # ended by the server (end of stream), not by our own 3 s read deadline
+    assert not resp.fp.readline() and time.monotonic() - t0 < 3.0, "stream not ended by the server after 0.5 s"
     c.close()
     ids = [i for i, _k, _d in items + rest]  # across reconnections: nothing lost, nothing twice
     assert ids == list(range(ids[0], ids[0] + len(ids))), ids

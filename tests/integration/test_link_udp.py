@@ -10,9 +10,10 @@ import time
 
 import numpy as np
 import pytest
-from mavsim_helpers import angle_deg, link_and_sim, wait_until
+from mavsim_helpers import SentCounter, angle_deg, link_and_sim, wait_until
 
 from aerodisp import messages
+from aerodisp.mavlink import mavlink2 as m2
 from aerodisp.timebase import now_ns
 
 JITTER_MS = 1.0
@@ -23,7 +24,7 @@ DRIFT_PPM = 20.0
 def session():
     t_start = now_ns()
     with link_and_sim(jitter_ms=JITTER_MS, drift_ppm=DRIFT_PPM, boot_age_s=42.0, seed=5) as (link, ap, recs, cnt):
-        yield {"t_start": t_start, "link": link, "ap": ap, "records": recs, "counter": cnt}
+        yield {"t_start": t_start, "link": link, "ap": ap, "records": recs, "counter": cnt, "sent": SentCounter(ap)}
 
 
 def _sleep_until(t_ns: int) -> None:
@@ -32,21 +33,32 @@ def _sleep_until(t_ns: int) -> None:
 
 
 def test_requested_streams_arrive_at_asked_rates_and_nothing_else(session):
-    link, cnt = session["link"], session["counter"]
+    """The intervals asked for are the ones the autopilot runs, and every message it sent arrived:
+    compared with what it sent over the same 3 s, not with a nominal rate a busy machine may not give."""
+    link, cnt, ap, sent = session["link"], session["counter"], session["ap"], session["sent"]
     assert wait_until(lambda: link.status().state == "up", 3.0)
     assert wait_until(lambda: cnt.get("LOCAL_POSITION_NED") > 0, 3.0)
     time.sleep(0.5)  # let the requested rates settle
-    n0 = dict(cnt.n)
+    n0, s0 = dict(cnt.n), dict(sent.n)
     t0 = now_ns()
     time.sleep(3.0)
     dt_s = (now_ns() - t0) / 1e9
-    rate = {k: (cnt.get(k) - n0.get(k, 0)) / dt_s for k in ("ATTITUDE_QUATERNION", "LOCAL_POSITION_NED")}
-    assert rate["ATTITUDE_QUATERNION"] == pytest.approx(50.0, rel=0.10), rate
-    assert rate["LOCAL_POSITION_NED"] == pytest.approx(20.0, rel=0.10), rate
+    names = ("ATTITUDE_QUATERNION", "LOCAL_POSITION_NED")
+    sent_n = {k: sent.get(k) - s0.get(k, 0) for k in names}
+    wait_until(lambda: all(cnt.get(k) - n0.get(k, 0) >= sent_n[k] for k in names), 1.0)  # the last in flight
+    got_n = {k: cnt.get(k) - n0.get(k, 0) for k in names}
+    intervals = {mid: iv[0] for mid, iv in ap.link("companion").intervals.items()}
+    assert intervals.get(m2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION) == 20_000_000, intervals  # 50 Hz asked
+    assert intervals.get(m2.MAVLINK_MSG_ID_LOCAL_POSITION_NED) == 50_000_000, intervals  # 20 Hz asked
+    for k, hz in zip(names, (50.0, 20.0), strict=True):
+        assert abs(got_n[k] - sent_n[k]) <= 2, (k, got_n, sent_n)  # all that was sent arrived (+-2 at the edges)
+        assert sent_n[k] >= 0.5 * hz * dt_s, (k, sent_n, dt_s)  # and it was streaming (generous)
+    rate = {k: got_n[k] / dt_s for k in names}
     # not asked for: ArduPilot (and the sim) never send them
     assert cnt.get("ATTITUDE") == 0 and cnt.get("GLOBAL_POSITION_INT") == 0
     st = link.status()
-    assert st.stream_rates_hz["ATTITUDE_QUATERNION"] == pytest.approx(50.0, rel=0.10)
+    # the link's own meter (3 s window) agrees with what arrived over the same 3 s
+    assert st.stream_rates_hz["ATTITUDE_QUATERNION"] == pytest.approx(rate["ATTITUDE_QUATERNION"], rel=0.10)
     assert st.autopilot_sysid == 1 and st.rx_errors == 0 and st.use_message_interval
 
 
@@ -61,7 +73,8 @@ def test_time_offset_within_0p5ms_after_10s_with_jitter(session):
     assert abs(err_ns) < 3 * est[1], (err_ns, est[1])  # the stated uncertainty is honest
     assert abs(link.timesync.offset_ns - ap.true_offset_ns(link.timesync._t_ref)) < 500_000
     samples = [r for r in session["records"] if isinstance(r, messages.TimeSyncSample)]
-    assert len(samples) >= 40  # 5 Hz for ~10 s
+    assert len(samples) >= ap.timesync_replies - 2  # every answer the autopilot sent became a sample
+    assert ap.timesync_replies >= 20  # 5 Hz for ~10 s asked (generous)
     print(f"time offset error after 10 s: {err_ns / 1e3:.1f} us (1-sigma {est[1] / 1e3:.1f} us), "
           f"drift {link.timesync.drift_ppm:.1f} ppm (true {DRIFT_PPM})")
 

@@ -9,6 +9,7 @@ looks empty, but its writes fail when they reach the "flash", so fsync returns E
 from __future__ import annotations
 
 import subprocess
+import time
 import uuid
 import zlib
 from dataclasses import replace
@@ -71,13 +72,31 @@ def failing_card(small_fs, tmp_path):
     subprocess.run(["losetup", "-d", loop], capture_output=True, timeout=10)
 
 
-def _record(fs: Path, reserve_mb: float) -> tuple[Recorder, list[messages.Event], int]:
+HELD_MAX_S = 0.1  # the longest a put may take: a queue append, preempted now and then on a busy machine
+
+
+def _record(fs: Path, reserve_mb: float) -> tuple[Recorder, list[messages.Event], int, float]:
+    """Feed in real time; also the longest single put/put_frame call: that the producer is never
+    held up is measured on the calls themselves, not as a frame rate a busy machine may not reach."""
     events: list[messages.Event] = []
     cfg = replace(LogbookConfig(), reserve_mb=reserve_mb, flush_interval_s=0.2, full_frame_hz=0.0)
     rec = Recorder(cfg, fs / "logs", session(), on_event=events.append)
     assert rec.storage().recording
+    longest = [0.0]
+
+    def timed(fn):
+        def call(*a, **kw):
+            t0 = time.monotonic()
+            try:
+                return fn(*a, **kw)
+            finally:
+                longest[0] = max(longest[0], time.monotonic() - t0)
+        return call
+
+    rec.put, rec.put_frame = timed(rec.put), timed(rec.put_frame)
     n = feed(rec, Workload(), FEED_S)
-    return rec, events, n
+    del rec.put, rec.put_frame
+    return rec, events, n, longest[0]
 
 
 def _segment(fs: Path) -> Path:
@@ -87,9 +106,9 @@ def _segment(fs: Path) -> Path:
 
 def test_reserve_reached_stops_cleanly_and_refuses_new_segments(small_fs):
     fs = small_fs(12)
-    rec, events, n = _record(fs, reserve_mb=5.0)
+    rec, events, n, held_s = _record(fs, reserve_mb=5.0)
     try:
-        assert n >= 0.9 * FEED_S * 60  # the producer was never held up
+        assert held_s < HELD_MAX_S and n > 0, (held_s, n)  # the producer was never held up
         st = rec.storage()
         assert not st.ok and not st.recording and "storage low" in st.reason, st
         assert st.free_bytes >= 3 * 1024 * 1024  # stopped before the card was full
@@ -112,9 +131,9 @@ def test_reserve_reached_stops_cleanly_and_refuses_new_segments(small_fs):
 
 def test_enospc_is_caught_file_sealed_and_readable(small_fs):
     fs = small_fs(6)
-    rec, events, n = _record(fs, reserve_mb=0.0)
+    rec, events, n, held_s = _record(fs, reserve_mb=0.0)
     try:
-        assert n >= 0.9 * FEED_S * 60
+        assert held_s < HELD_MAX_S and n > 0, (held_s, n)
         st = rec.storage()
         assert not st.ok and not st.recording and "ENOSPC" in st.reason, st
         assert rec.stats()["errors"] >= 1
@@ -132,7 +151,7 @@ def test_enospc_is_caught_file_sealed_and_readable(small_fs):
     assert entry["status"] == "sealed" and f"{zlib.crc32(f.read_bytes()):08x}" == entry["crc32"]
     n_stream, meas, clean = read_stream(f)
     assert clean and 0 < n_stream <= entry["messages"]  # readable to its footer; the unsynced tail is gone
-    assert len(meas) > 0.1 * FEED_S * 60
+    assert len(meas) > 0.1 * n, (len(meas), n)  # of the frames fed (not of a nominal 60 fps)
     n_idx, _ = read_indexed(f)  # make_reader opens it too (no index: it reads linearly)
     assert n_idx == n_stream
 
@@ -163,9 +182,9 @@ def test_prune_oldest_only_when_configured(small_fs, prune):
 def test_write_error_from_a_failing_card_is_caught_and_reported(failing_card):
     """The loop driver answers EIO or ENOSPC (kernel-dependent) for writes its backing file cannot
     take; either way statvfs still shows plenty of room, so only catching the error can save us."""
-    rec, events, n = _record(failing_card, reserve_mb=10.0)
+    rec, events, n, held_s = _record(failing_card, reserve_mb=10.0)
     try:
-        assert n >= 0.9 * FEED_S * 60  # measuring went on
+        assert held_s < HELD_MAX_S and n > 0, (held_s, n)  # measuring went on
         st = rec.storage()
         assert st.free_bytes > 30 * 1024 * 1024  # the card still claims to have room...
         assert not st.ok and not st.recording, st  # ...but it failed, and we said so

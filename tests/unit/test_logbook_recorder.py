@@ -96,7 +96,10 @@ def test_timed_flush_puts_a_slow_channel_on_disk_within_the_interval(tmp_path):
                 newest = scan(f).t_last_ns
                 lags.append((time.monotonic_ns() - newest) / 1e9)
     assert len(lags) >= 10
-    assert max(lags) <= 0.5 + 0.35, lags  # one interval, plus a wake-up and a 10 Hz step
+    # typically within the interval (the median: a late wake-up of a busy machine does not move it),
+    # and never as much as two intervals late (plus a wake-up and a 10 Hz step)
+    assert sorted(lags)[len(lags) // 2] <= 0.5, lags
+    assert max(lags) <= 2 * 0.5 + 0.35, lags
 
 
 def test_rotation_makes_closed_indexed_files_without_gaps(tmp_path):

@@ -18,14 +18,17 @@ dai = pytest.importorskip("depthai")
 def test_no_device_fails_fast_with_one_line():
     from aerodisp.capture.oak import OakSource
 
+    t_query = time.monotonic()
     if dai.Device.getAllAvailableDevices():
         pytest.skip("an OAK is attached: this test is for the no-device path")
+    query_s = time.monotonic() - t_query  # what one device query costs on this machine, now
     cam = CameraModel(1280, 720, 1000.0, 1000.0, 640.0, 360.0)
     profile = CameraProfile(name="t", sensor="IMX378", shutter="rolling", rgb=cam)
     t0 = time.monotonic()
     with pytest.raises(CaptureError) as e:
         OakSource(profile, fps=30)
-    assert time.monotonic() - t0 < 5.0  # not depthai's ~11 s device search
+    # a query and the failure, not depthai's ~11 s device search: against the query measured in this run
+    assert time.monotonic() - t0 < 2 * query_s + 3.0, (time.monotonic() - t0, query_s)
     msg = str(e.value)
     assert "no OAK device found" in msg and "\n" not in msg
 

@@ -90,7 +90,10 @@ def test_realtime_paces_to_the_clock_and_drops_when_behind():
     st = late.stats
     assert 27 <= got[0] <= 31 and st["before_start"] == got[0]
     stall_gap = got[3] - got[2] - 1
-    assert 6 <= stall_gap <= st["dropped"] <= stall_gap + 3  # (+ a few if this shared machine stalls us)
+    assert stall_gap >= 6  # 9 periods of stall, less the two captures queued
+    # every drop is a gap in what was delivered, in order (a busy machine adds gaps, never a miscount)
+    gaps = sum(b - a - 1 for a, b in zip(got, got[1:], strict=False)) + (59 - got[-1])  # 60 captures: 0..59
+    assert st["dropped"] == gaps, (st, got)
     assert st["dropped"] == 60 - st["before_start"] - st["frames"]
 
 
