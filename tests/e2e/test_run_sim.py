@@ -152,7 +152,7 @@ gcs = "udpout:127.0.0.1:{ground.port}"
         counts += c
         meas += m
     # every frame measured is on disk; they are the camera's 60 fps captures (on its grid, in order),
-    # and most of them were measured (a busy machine drops some: generous)
+    # measured throughout the run (a busy machine drops frames, counted: it must not stall for a second)
     assert len(meas) == frames, (len(meas), frames, counts)
     seqs = [m["seq"] for m in meas]
     assert seqs == sorted(set(seqs)), "measurements out of order or twice"
@@ -160,11 +160,20 @@ gcs = "udpout:127.0.0.1:{ground.port}"
     t0 = meas[0]["t_mono_ns"]
     off_grid = [m for m in meas if abs((m["t_mono_ns"] - t0) / period_ns - (m["seq"] - seqs[0])) > 0.6]
     assert not off_grid, off_grid[:3]  # capture instants k / 60 s (+-0.25 period of jitter)
-    assert len(meas) >= 0.5 * (seqs[-1] - seqs[0] + 1), (len(meas), seqs[0], seqs[-1])
+    longest_gap = max(b - a for a, b in zip(seqs, seqs[1:], strict=False))
+    assert longest_gap <= FPS, (longest_gap, len(meas), seqs[0], seqs[-1])
     for topic in ("/sim/truth", "/mavlink/raw", "/time/sync", "/health", "/session/info"):
         assert counts[topic] > 0, (topic, counts)
-    tagged = [m for m in meas if m["telemetry"] and not m["telemetry"]["stale"]]
-    assert len(tagged) >= 0.8 * len(meas), (len(tagged), len(meas))
+    # fresh telemetry on every record once the link is up (its start-up, a child process that a busy
+    # machine starts slowly, is a part of the run measured as such: up for most of it)
+    def fresh(m):
+        return bool(m["telemetry"]) and not m["telemetry"]["stale"]
+
+    up_at = next(i for i, m in enumerate(meas) if fresh(m))
+    since_up = meas[up_at:]
+    tagged = [m for m in since_up if fresh(m)]
+    assert len(since_up) >= 0.5 * len(meas), (up_at, len(meas))
+    assert len(tagged) >= 0.9 * len(since_up), (len(tagged), len(since_up))
     assert all(m["telemetry"]["sync_uncertainty_ns"] is not None for m in tagged[-100:])
     locked = [t for m in meas[-300:] for t in m["targets"] if t["lock"] == "locked"]
     assert len(locked) >= 0.9 * sum(len(m["targets"]) for m in meas[-300:]), (

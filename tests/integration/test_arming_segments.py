@@ -71,8 +71,12 @@ def test_arm_starts_and_disarm_finishes_a_segment(tmp_path: Path):
         assert wait_until(lambda: json.loads(mpath.read_text())["status"] == "complete", 5.0), mpath.read_text()
         assert json.loads(mpath.read_text())["reason_stopped"] == "disarmed"
         assert arming.transitions == 2
-        assert [e.text for e in events if e.text.startswith(("armed:", "disarmed:"))] == [
-            "armed: recording", "disarmed: recording finished"]
+        def arming_texts():
+            return [e.text for e in events if e.text.startswith(("armed:", "disarmed:"))]
+
+        # the event follows stop_segment on the link's thread: on a busy machine it may land just after
+        assert wait_until(lambda: len(arming_texts()) == 2, 5.0), arming_texts()
+        assert arming_texts() == ["armed: recording", "disarmed: recording finished"]
         from mcap.reader import make_reader
 
         with open(next((tmp_path / seg).glob("*.mcap")), "rb") as f:

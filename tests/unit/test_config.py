@@ -29,6 +29,8 @@ def _run_cli(cfg: Path) -> subprocess.CompletedProcess:
     ("[logbook]\nenabled = 1\n", "logbook.enabled: must be true or false, got 1"),
     ("rig = 3\n", "rig: must be a table, got int"),
     ("[rig\nkind = \"sim\"\n", "not valid TOML"),
+    ("[rig]\nfps = nan\n", "rig.fps: must be a finite number, got nan"),  # nan passes every range check
+    ("[downlink]\nwindow_s = inf\n", "downlink.window_s: must be a finite number, got inf"),
 ])
 def test_bad_payload_config_one_line(tmp_path, body, expect):
     cfg = tmp_path / "bad.toml"

@@ -183,6 +183,13 @@ class Payload:
         if self.cfg.logbook.enabled:
             self.recorder = Recorder(self.cfg.logbook, self.log_dir, self._session(), on_event=self.publish_event)
             self.bus.subscribe(self.recorder.put)
+        if self.rig == "sim":
+            # The simulated camera (and the autopilot flying the same trajectory) starts now, with
+            # everything built: its t = 0, the frame the targets' near_px describe, is then the first
+            # frame measured. Started at construction, a slow start (a busy machine: 3 s) put the
+            # first frame where the UAV had drifted the disc out of the acquisition window.
+            self.epoch_ns = now_ns()
+            self.source.epoch_ns = self.epoch_ns
         if self.cfg.mavlink.enabled:
             self._build_mavlink([r.name for r in targets.rois])
 
