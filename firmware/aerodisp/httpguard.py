@@ -29,6 +29,7 @@ from __future__ import annotations
 import hmac
 import ipaddress
 import os
+import re
 import secrets
 import socket
 import socketserver
@@ -117,6 +118,29 @@ def bearer_ok(authorization: str | None, token: str) -> bool:
     if scheme.lower() != "bearer":
         return False
     return hmac.compare_digest(value.strip().encode(), token.encode())
+
+
+_LABEL = re.compile(r"(?!-)[a-z0-9-]{1,63}(?<!-)", re.ASCII)
+
+
+def is_host_name(name: str) -> bool:
+    """An IP address or a DNS name (RFC 1123 labels): what a client may put in a Host header."""
+    n = name.strip().lower().removesuffix(".")
+    try:
+        ipaddress.ip_address(n.strip("[]"))
+        return True
+    except ValueError:
+        pass
+    return 0 < len(n) <= 253 and all(_LABEL.fullmatch(label) for label in n.split("."))
+
+
+def host_name_arg(text: str) -> str:
+    """argparse type for options naming this server (--allow-host, --web-name)."""
+    import argparse
+
+    if not is_host_name(text):
+        raise argparse.ArgumentTypeError(f"not a host name or address: {text!r}")
+    return text
 
 
 def split_host(host_header: str) -> tuple[str, int | None] | None:

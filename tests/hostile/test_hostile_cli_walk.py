@@ -64,6 +64,7 @@ ROLES = {
     ("logs pull", "url"): "url", ("logs pull", "dest"): "out-dir",
     ("process", "input"): "in-path", ("process", "out"): "out-dir",
     ("ground", "connect"): "connection", ("ground", "web"): "hostport", ("ground", "system"): "sysid",
+    ("logs serve", "allow_host"): "host-name", ("ground", "web_name"): "host-name",
     ("doctor", "config"): "in-file",
     ("bench", "only"): "bench-name", ("bench", "out"): "out-file",
 }
@@ -86,6 +87,7 @@ BAD = {
                    ("no such serial port", "serial:/nonexistent/ttyX:57600")],
     "url": [("not a url", "notaurl"), ("nobody there", "http://127.0.0.1:{closed_port}/")],
     "host": [("not a host", "not a host!"), ("bad address", "256.1.1.1")],
+    "host-name": [("not a host", "not a host!"), ("a path", "{under_file}"), ("empty", "")],
     "hostport": [("garbage", "garbage"), ("port out of range", "127.0.0.1:99999"), ("bad address", "256.1.1.1:0")],
     "bench-name": [("unknown bench", "nosuchbench")],
     "unknown": [("under a file", "{under_file}"), ("nan", "nan")],

@@ -59,21 +59,26 @@ class Counter:
 
 
 @contextlib.contextmanager
-def link_and_sim(link_kw: dict | None = None, **ap_kw):
-    """A started AutopilotLink (udpin on an ephemeral port) and a SimAutopilot sending to it."""
+def link_and_sim(link_kw: dict | None = None, before_autopilot=None, **ap_kw):
+    """A started AutopilotLink (udpin on an ephemeral port) and a SimAutopilot sending to it;
+    `before_autopilot(link)` runs once the link is up and before the autopilot starts."""
     records: list = []
     link = AutopilotLink(link_cfg(**(link_kw or {})), on_record=records.append)
     counter = Counter()
     link.add_handler(counter)
     link.start()
-    params = dataclasses.replace(SimAutopilotParams(gcs=None, jitter_ms=1.0),
-                                 companion=f"udpout:127.0.0.1:{link.local_port}", **ap_kw)
-    ap = SimAutopilot(params).start()
+    ap = None
     try:
+        if before_autopilot is not None:
+            before_autopilot(link)
+        params = dataclasses.replace(SimAutopilotParams(gcs=None, jitter_ms=1.0),
+                                     companion=f"udpout:127.0.0.1:{link.local_port}", **ap_kw)
+        ap = SimAutopilot(params).start()
         yield link, ap, records, counter
     finally:
         link.stop()
-        ap.stop()
+        if ap is not None:
+            ap.stop()
 
 
 class RawPeer:

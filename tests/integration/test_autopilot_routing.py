@@ -112,9 +112,14 @@ def test_falls_back_to_request_data_stream():
 
 def test_encoders_take_the_autopilots_system_id():
     """Components of the payload live under the autopilot's system id, learned from its HEARTBEAT."""
-    with link_and_sim(system_id=7) as (link, ap, _, cnt):
-        early = link.encoder(100)
-        assert early.srcSystem == 1  # cfg.source_system until the autopilot is heard
+    early = []
+
+    def before_the_autopilot(link):  # runs after the link starts and before the autopilot does
+        early.append(link.encoder(100))
+        assert early[0].srcSystem == 1  # cfg.source_system until the autopilot is heard
+
+    with link_and_sim(system_id=7, before_autopilot=before_the_autopilot) as (link, ap, _, cnt):
+        early = early[0]
         assert wait_until(lambda: cnt.get("LOCAL_POSITION_NED") > 3, 5.0)  # streams asked of system 7
         assert link.status().autopilot_sysid == 7
         assert early.srcSystem == 7 and link.encoder(101).srcSystem == 7

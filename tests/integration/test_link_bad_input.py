@@ -177,25 +177,28 @@ def test_pty_stream_with_junk_counted_and_decoded():
             injected[0] += 1
 
     try:
+        sent_by_type = SentCounter(ap)
         assert wait_until(lambda: cnt.get("ATTITUDE_QUATERNION") > 20, 5.0), link.status()
         th = threading.Thread(target=inject, daemon=True)
         sim_link = ap.link("companion")
-        n0, t0 = cnt.get("ATTITUDE_QUATERNION"), now_ns()
+        n0, att_sent0 = cnt.get("ATTITUDE_QUATERNION"), sent_by_type.get("ATTITUDE_QUATERNION")
         good0, sent0 = link.parser.good, sim_link.tx_packets
         th.start()
         time.sleep(2.0)
         stop.set()
         th.join()
-        time.sleep(0.05)  # the last packets in flight
-        rate = (cnt.get("ATTITUDE_QUATERNION") - n0) / ((now_ns() - t0) / 1e9)
+        # the last packets in flight: compared with what the autopilot really sent in the same interval
+        att_sent = sent_by_type.get("ATTITUDE_QUATERNION") - att_sent0
+        wait_until(lambda: cnt.get("ATTITUDE_QUATERNION") - n0 >= att_sent - 2, 2.0)
+        att_got = cnt.get("ATTITUDE_QUATERNION") - n0
         good, sent = link.parser.good - good0, sim_link.tx_packets - sent0
         st = link.status()
         assert st.rx_errors >= injected[0] * 0.9, (st.rx_errors, injected[0])
         assert good >= sent - 3, (good, sent)  # resync: every good frame between the junk decoded
-        assert rate > 0.8 * 50.0, rate
+        assert att_sent >= 20 and att_got >= att_sent - 2, (att_got, att_sent)  # telemetry flowed throughout
         assert not link.tag(now_ns() - 50_000_000).stale
         print(f"pty junk: {injected[0]} injected, rx_errors {st.rx_errors}, {good}/{sent} good frames decoded, "
-              f"attitude {rate:.1f} Hz")
+              f"attitude {att_got}/{att_sent} received")
     finally:
         stop.set()
         link.stop()

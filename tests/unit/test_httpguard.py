@@ -87,3 +87,12 @@ def test_binding_beyond_loopback_needs_a_token():
     require_token_beyond_loopback("0.0.0.0", "t" * 20, "logs serve")
     with pytest.raises(ConfigError, match="logs serve: binding 0.0.0.0 .* needs --token-file"):
         require_token_beyond_loopback("0.0.0.0", None, "logs serve")
+
+
+def test_host_names_for_the_allow_list():
+    from aerodisp.httpguard import is_host_name
+
+    assert all(is_host_name(n) for n in ("payload.local", "nan", "a-b.example.", "192.168.4.2", "::1", "[::1]",
+                                          "x" * 63 + ".com"))
+    assert not any(is_host_name(n) for n in ("", "not a host!", "/tmp/x", "-a.com", "a-.com", "a..b", "x" * 64,
+                                              "a_b.com", "é.com", "a" * 250 + ".com"))

@@ -15,6 +15,8 @@ import sys
 import time
 from typing import Any, TextIO
 
+from aerodisp.argtypes import POSITIVE_S, bounded_int, finite_float
+from aerodisp.httpguard import host_name_arg
 from aerodisp.messages import Event, Summary
 
 SEVERITY_NAMES = ("EMERG", "ALERT", "CRIT", "ERROR", "WARN", "NOTICE", "INFO", "DEBUG")
@@ -24,22 +26,24 @@ def register(sub: Any) -> None:
     p = sub.add_parser("ground", help="terminal live view of the payload's summaries, health and events")
     p.add_argument("--connect", default="udpin:127.0.0.1:14550",
                    help="pymavlink connection to listen on (default udpin:127.0.0.1:14550)")
-    p.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
-    p.add_argument("--system", type=int, default=255, help="this ground station's MAVLink system id")
+    p.add_argument("--duration", type=POSITIVE_S, default=None, help="stop after this many seconds")
+    p.add_argument("--system", type=bounded_int(1, 255), default=255,
+                   help="this ground station's MAVLink system id (default: %(default)s; the payload takes "
+                        "commands only from its mavlink.gcs_systems, default 245 and 255)")
     p.add_argument("--web", metavar="[HOST:]PORT", default=None,
                    help="also serve the live view to a browser: PORT alone listens on 127.0.0.1 (port 0 = any "
                         "free port); HOST:PORT beyond loopback (e.g. 0.0.0.0:8080) needs --token-file")
     p.add_argument("--token-file", default=None,
                    help="with --web: a file whose first line is the token every request must carry "
                         "(Authorization: Bearer, or a browser's login at /login); mode 600")
-    p.add_argument("--web-name", action="append", default=[], metavar="NAME",
+    p.add_argument("--web-name", action="append", default=[], metavar="NAME", type=host_name_arg,
                    help="with --web: a host name this view is reached by (e.g. ground.local), accepted in the "
                         "Host header besides the loopback names and the address bound; repeatable")
     p.add_argument("--signing-key-file", default=None, metavar="FILE",
                    help="sign what the ground sends (MAVLink2) with this key: the payload's mavlink.signing_key_file "
                         "(64 hex digits or a passphrase, chmod 600); needed when the payload requires signed commands")
     p.add_argument("--quiet", action="store_true", help="with --web: print only the URL, not every summary")
-    p.add_argument("--sse-renew-s", type=float, default=15.0,
+    p.add_argument("--sse-renew-s", type=finite_float(0.05, 3600.0), default=15.0,
                    help="with --web: end each live event stream after this many seconds (the page reconnects "
                         "and loses nothing)")
     p.set_defaults(func=run)

@@ -6,7 +6,9 @@ import argparse
 import sys
 from pathlib import Path
 
+from aerodisp.argtypes import POSITIVE_S, bounded_int, finite_float
 from aerodisp.config import ConfigError
+from aerodisp.httpguard import host_name_arg
 
 
 def _err(msg: str) -> int:
@@ -220,7 +222,7 @@ def _cmd_repair(a) -> int:
 
 
 def _cmd_serve(a) -> int:
-    import math
+    import os
 
     from aerodisp.httpguard import read_token_file
     from aerodisp.logbook.offload import make_server
@@ -228,12 +230,10 @@ def _cmd_serve(a) -> int:
     d = Path(a.dir)
     if not d.is_dir():
         return _err(f"{d}: not a directory")
-    if not 0 <= a.port <= 65535:
-        return _err(f"--port {a.port}: not a port (0 to 65535; 0 picks a free one)")
-    if not (math.isfinite(a.idle_timeout_s) and 0 < a.idle_timeout_s <= 3600):
-        return _err(f"--idle-timeout-s {a.idle_timeout_s}: must be more than 0 and at most 3600")
-    if not 1 <= a.max_connections <= 256:
-        return _err(f"--max-connections {a.max_connections}: must be from 1 to 256")
+    try:
+        os.listdir(d)  # a folder it cannot read would be served as empty: say so at start instead
+    except OSError as e:
+        return _err(f"{d}: cannot read: {e.strerror}")
     token = read_token_file(a.token_file) if a.token_file else None
     try:
         srv = make_server(d, a.host, a.port, token=token, idle_timeout_s=a.idle_timeout_s,
@@ -253,13 +253,9 @@ def _cmd_serve(a) -> int:
 
 
 def _cmd_pull(a) -> int:
-    import math
-
     from aerodisp.httpguard import read_token_file
     from aerodisp.logbook.pull import pull
 
-    if not (math.isfinite(a.timeout) and a.timeout > 0):
-        return _err(f"--timeout {a.timeout}: must be a number of seconds above 0")
     token = read_token_file(a.token_file) if a.token_file else None
     n = pull(a.url, Path(a.dest), a.timeout, token=token)
     print(f"{n} file(s) copied")
@@ -290,11 +286,11 @@ def register(subparsers) -> None:
     deep_help = "also read every chunk's CRC and each file's CRC-32 (reads every byte; default: sizes, footers, indexes)"
     q = add("list", _cmd_list, "segments with status, duration, size, channels, messages, gaps and damage")
     q.add_argument("path", help="log directory")
-    q.add_argument("--gap-s", type=float, default=0.5, help="report stretches without data longer than this")
+    q.add_argument("--gap-s", type=POSITIVE_S, default=0.5, help="report stretches without data longer than this")
     q.add_argument("--deep", action="store_true", help=deep_help)
     q = add("info", _cmd_info, "one segment or file in detail: damage, lost spans, what repair will do")
     q.add_argument("path", help="segment folder, .mcap file or log directory")
-    q.add_argument("--gap-s", type=float, default=0.5)
+    q.add_argument("--gap-s", type=POSITIVE_S, default=0.5, help="report stretches without data longer than this")
     q.add_argument("--deep", action="store_true", help=deep_help)
     q = add("verify", _cmd_verify, "check every chunk's CRC and each file's CRC-32 against the manifest; report "
                                    "lost spans; exit 1 when anything is damaged or missing")
@@ -311,20 +307,20 @@ def register(subparsers) -> None:
     q.add_argument("dir")
     q.add_argument("--host", default="127.0.0.1",
                    help="address to listen on (default: %(default)s, this machine only); any other needs --token-file")
-    q.add_argument("--port", type=int, default=8080, help="TCP port (default: %(default)s; 0 picks a free one)")
+    q.add_argument("--port", type=bounded_int(0, 65535), default=8080, help="TCP port (default: %(default)s; 0 picks a free one)")
     q.add_argument("--token-file", help="file holding the bearer token every request must send (mode 600); "
                                         "required beyond loopback")
-    q.add_argument("--allow-host", action="append", default=[], metavar="NAME",
+    q.add_argument("--allow-host", action="append", default=[], metavar="NAME", type=host_name_arg,
                    help="a name clients use for this payload in the Host header (e.g. payload.local); repeatable. "
                         "Loopback names and the address a client connected to are always allowed")
-    q.add_argument("--idle-timeout-s", type=float, default=30.0,
+    q.add_argument("--idle-timeout-s", type=finite_float(0.0, 3600.0, lo_open=True), default=30.0,
                    help="close a connection silent this long (default: %(default)s)")
-    q.add_argument("--max-connections", type=int, default=8,
+    q.add_argument("--max-connections", type=bounded_int(1, 256), default=8,
                    help="connections served at once, one thread each; more get 503 (default: %(default)s)")
     q = add("pull", _cmd_pull, "copy finished segments from `logs serve`, resuming, sha256-checked (damaged files refused)")
     q.add_argument("url", help="the server, e.g. http://PAYLOAD:8080/")
     q.add_argument("dest", help="local folder; segments are copied into it by name")
-    q.add_argument("--timeout", type=float, default=30.0,
+    q.add_argument("--timeout", type=POSITIVE_S, default=30.0,
                    help="seconds to wait for the server on each read (default: %(default)s; the first listing "
                         "after a flight reads every new file on the payload)")
     q.add_argument("--token-file", help="file holding the server's bearer token (mode 600)")
