@@ -145,7 +145,9 @@ def test_enospc_is_caught_file_sealed_and_readable(small_fs):
         rec.close()
     seg = _segment(fs)
     m = manifest(seg)
-    assert m["status"] == "complete" and "ENOSPC" in m["reason_stopped"], m
+    # the closing manifest went to the room set aside at the start (a cut-back file may free too little)
+    assert m["status"] == "complete" and "ENOSPC" in m["reason_stopped"], (m, [e.text for e in events], rec.stats())
+    assert not (seg / ".close-reserve").exists()
     (entry,) = m["files"]
     f = seg / entry["name"]
     assert entry["status"] == "sealed" and f"{zlib.crc32(f.read_bytes()):08x}" == entry["crc32"]

@@ -146,6 +146,33 @@ def unlock_segment(fd: int | None) -> None:
         os.close(fd)  # closing the only descriptor releases the flock
 
 
+CLOSE_RESERVE = ".close-reserve"  # space set aside at a segment's start for its closing manifest
+CLOSE_RESERVE_BYTES = 64 * 1024
+
+
+def reserve_close_space(seg_dir: Path) -> None:
+    """Set aside room for the closing manifest: on a card that fills up, the log file is cut back
+    to its last synced chunk, which may free less than the page a manifest needs; this file is
+    deleted just before the manifest is written. Best effort: without room it is simply absent."""
+    try:
+        fd = os.open(seg_dir / CLOSE_RESERVE, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    except OSError:
+        return
+    try:
+        os.posix_fallocate(fd, 0, CLOSE_RESERVE_BYTES)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def release_close_space(seg_dir: Path) -> None:
+    try:
+        os.unlink(seg_dir / CLOSE_RESERVE)
+    except OSError:
+        pass
+
+
 def is_live(seg_dir: Path) -> bool:
     """True while a recorder (or a repair) holds the segment (probed with a shared lock, so two
     readers never take each other for a recorder)."""

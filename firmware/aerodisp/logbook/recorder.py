@@ -495,6 +495,7 @@ class Recorder:
             lock = mf.lock_segment(path)
         except OSError:  # a filesystem without flock: record anyway (tools then cannot tell it is live)
             lock = None
+        mf.reserve_close_space(path)
         m = mf.Manifest(name=name, reason_started=reason, start_t_mono_ns=now_ns(), start_utc=_utc_iso(),
                         boot_id=mf.boot_id(), software_version=__version__)
         self._seg = _Segment(path, m, lock_fd=lock, dropped_at_start=(self._dropped, self._dropped_frames))
@@ -523,6 +524,7 @@ class Recorder:
         with self._state:
             self._recording, self._seg_name = False, None
         self._seg = None
+        mf.release_close_space(seg.path)  # room for this very manifest, on a full card too
         try:
             self._save_manifest(seg)
         finally:

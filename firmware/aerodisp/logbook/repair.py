@@ -204,6 +204,7 @@ def _repair_locked(seg: Path, chunk_size_bytes: int, zstd: int, deep: bool, only
         for name, spans in lost.items():
             rep.setdefault("lost", {}).setdefault(name, []).extend(spans)
         m.repair = rep
+    mf.release_close_space(seg)  # a crash left it: the segment is finished now
     mf.save(seg, m)
     return out
 

@@ -110,9 +110,13 @@ class MavParser:
                         break
                 else:
                     self.good += 1
+                    out.append(m)
                     if self._signing:
                         self._mav.commit(m)
-                    out.append(m)
+                        start = _frame_start_in_bad_signature(m)
+                        if start is not None:
+                            pending = self._rescan(bytes(m.get_msgbuf())[start - 1:], msgs[i + 1:])
+                            break
             if pending is None:
                 return out
         return out
@@ -127,6 +131,20 @@ class MavParser:
         m.buf_index = 0
         m.expected_length = mavlink2.HEADER_LEN_V1 + 2
         return bad[1:] + later + rest
+
+
+def _frame_start_in_bad_signature(m) -> int | None:
+    """Where a frame start lies inside the signature block of a frame whose signature failed, or
+    None. A frame cut short inside its signature still passes its CRC (which ends before the
+    signature), so it takes the next frame's first bytes as its last ones: those are scanned again."""
+    if getattr(m, "_aerodisp_sig_fault", None) != "bad":
+        return None
+    raw = bytes(m.get_msgbuf())
+    block = len(raw) - mavlink2.MAVLINK_SIGNATURE_BLOCK_LEN
+    for k in range(max(block, 1), len(raw)):
+        if raw[k] in (mavlink2.PROTOCOL_MARKER_V2, mavlink2.PROTOCOL_MARKER_V1):
+            return k
+    return None
 
 
 class RateMeter:
