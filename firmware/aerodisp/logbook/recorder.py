@@ -231,7 +231,7 @@ class Recorder:
         with self._state:
             recording, seg, t0 = self._recording, self._seg_name, self._seg_start_s
             failed = self._failed
-        reserve = int(self.cfg.reserve_mb * MB)
+        reserve = self._reserve_to_start()
         ok, reason = True, ""
         if failed:
             ok, reason = False, failed
@@ -619,8 +619,14 @@ class Recorder:
         elif free >= 2 * reserve:
             self._warned_low = False
 
+    def _reserve_to_start(self) -> int:
+        """Free bytes a new segment needs: the configured reserve, which a recording stops at, and
+        the room its closing manifest is given (released at that stop: without counting it, a
+        card stopped for "storage low" would read as ok again at once)."""
+        return int(self.cfg.reserve_mb * MB) + mf.CLOSE_RESERVE_BYTES
+
     def _can_start(self) -> tuple[bool, str]:
-        reserve = int(self.cfg.reserve_mb * MB)
+        reserve = self._reserve_to_start()
         try:
             free = st.space(self.log_dir).free_bytes
             if free < reserve and self.cfg.prune_oldest:
