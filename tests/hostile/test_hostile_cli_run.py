@@ -61,7 +61,10 @@ class Payload:
     def children(self) -> list[int]:
         return [p for p in marked_pids(self.mark) if p != self.proc.pid]
 
-    def finish(self, timeout_s: float) -> int:
+    def finish(self, timeout_s: float, stop: bool = False) -> int:
+        """Wait for the run to end (with `stop`: SIGTERM it first, as systemd stops the service)."""
+        if stop and self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
         try:
             rc = self.proc.wait(timeout=timeout_s)
         finally:
@@ -117,7 +120,7 @@ def test_second_run_on_the_same_port_fails_at_start_and_the_first_goes_on(tmp_pa
         assert lost == [], lost  # the link never went stale or down
         assert first.proc.poll() is None
     finally:
-        rc = first.finish(60)
+        rc = first.finish(60, stop=True)
     assert rc == 0, first.lines[-20:]
     assert any((tmp_path / "logs1").rglob("*.mcap"))
 

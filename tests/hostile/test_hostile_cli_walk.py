@@ -163,10 +163,17 @@ def base_values(leaf: str, parser: argparse.ArgumentParser) -> dict:
     return {a.dest: "{under_file}" for a in slots(parser) if a.required or not a.option_strings}
 
 
-def cases(leaf: str, parser: argparse.ArgumentParser, table: dict) -> list[tuple[str, dict]]:
+def cases(leaf: str, parser: argparse.ArgumentParser, table: dict, quick: bool = False) -> list[tuple[str, dict]]:
+    """Every bad value for every argument; `quick`: the first bad value of each role only (one
+    process per kind of mistake: what `make test` runs; `make test-long` walks them all)."""
     out = []
+    roles_seen: set[str] = set()
     for a in slots(parser):
-        for kind, bad in table.get(role(leaf, a), []):
+        r = role(leaf, a)
+        if quick and r in roles_seen:
+            continue
+        roles_seen.add(r)
+        for kind, bad in table.get(r, [])[:1] if quick else table.get(r, []):
             out.append((f"{a.option_strings[0] if a.option_strings else a.dest}={kind}",
                         {**base_values(leaf, parser), a.dest: bad}))
     return out
@@ -225,8 +232,8 @@ def run_case(leaf: str, parser, values: dict, places: dict, restricted: bool):
     return run_cli(argv, timeout_s=TIMEOUT_S, cwd=places["tmp"], restricted=restricted)
 
 
-def walk(leaf: str, parser, places: dict, table: dict, restricted: bool) -> None:
-    todo = cases(leaf, parser, table)
+def walk(leaf: str, parser, places: dict, table: dict, restricted: bool, quick: bool = False) -> None:
+    todo = cases(leaf, parser, table, quick)
     passwd_before = Path(places["passwd"]).read_bytes()
     with ThreadPoolExecutor(max_workers=2) as pool:  # 2 cores: two commands at a time
         results = list(pool.map(lambda c: (c[0], run_case(leaf, parser, c[1], places, restricted)), todo))
@@ -249,21 +256,26 @@ def checklist_problem(r) -> str | None:
 
 
 # ------------------------------------------------------------------------------ the tests
-@pytest.mark.timeout(900)
-@pytest.mark.parametrize(("leaf", "parser"), LEAVES, ids=[leaf for leaf, _ in LEAVES])
-def test_bad_arguments_are_one_line_errors(places, leaf, parser):
-    walk(leaf, parser, places, BAD, restricted=False)
+DEPTHS = [pytest.param(True, id="quick"), pytest.param(False, id="all", marks=pytest.mark.slow)]
 
 
 @pytest.mark.timeout(900)
+@pytest.mark.parametrize("quick", DEPTHS)
 @pytest.mark.parametrize(("leaf", "parser"), LEAVES, ids=[leaf for leaf, _ in LEAVES])
-def test_unreadable_and_read_only_places_are_one_line_errors(places, leaf, parser):
+def test_bad_arguments_are_one_line_errors(places, leaf, parser, quick):
+    walk(leaf, parser, places, BAD, restricted=False, quick=quick)
+
+
+@pytest.mark.timeout(900)
+@pytest.mark.parametrize("quick", DEPTHS)
+@pytest.mark.parametrize(("leaf", "parser"), LEAVES, ids=[leaf for leaf, _ in LEAVES])
+def test_unreadable_and_read_only_places_are_one_line_errors(places, leaf, parser, quick):
     prefix, why = restricted_prefix()
     if prefix is None:
         pytest.skip(f"permission bits cannot be made to apply to a root process here: {why}")
     if not cases(leaf, parser, BAD_PERM):
         pytest.skip(f"aerodisp {leaf} takes no file or folder")
-    walk(leaf, parser, places, BAD_PERM, restricted=True)
+    walk(leaf, parser, places, BAD_PERM, restricted=True, quick=quick)
 
 
 @pytest.mark.parametrize(("leaf", "parser"), [lp for lp in LEAVES if lp[0] in BASES and lp[0] not in BASE_RUNS],

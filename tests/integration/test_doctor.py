@@ -41,6 +41,7 @@ def _doctor_lines(env: dict, cfg: Path) -> list[str]:
     return r.stdout.splitlines()
 
 
+@pytest.mark.slow  # compiles every kernel into an empty cache (10-15 s)
 def test_doctor_tells_compiled_from_cached_kernels_by_numba_counters(tmp_path):
     """An empty NUMBA_CACHE_DIR: the kernels are compiled (warn), the next doctor loads them (ok)."""
     cfg = tmp_path / "payload.toml"

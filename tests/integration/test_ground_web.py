@@ -284,6 +284,7 @@ def _chromium(*args: str, timeout_s: float = 30.0) -> subprocess.CompletedProces
         shutil.rmtree(profile, ignore_errors=True)
 
 
+@pytest.mark.slow  # a browser
 def test_chromium_renders_the_live_page(rig, tmp_path):
     res = _chromium("--dump-dom", rig.url)
     assert res.returncode == 0, res.stderr[-2000:]

@@ -1,4 +1,4 @@
-"""Power cut: SIGKILL the recorder at 20 random moments of a 60 Hz recording with crops.
+"""Power cut: SIGKILL the recorder at 20 random moments (6 in `make test`) of a 60 Hz recording with crops.
 
 Each kill hits a real process (the synthetic 60 Hz workload in aerodisp.logbook.synth, and
 `aerodisp run` when it exists) in its own process group. After each kill every file must open in
@@ -26,8 +26,11 @@ from aerodisp.logbook.scan import scan
 
 ROOT = Path(__file__).resolve().parents[2]
 MAX_LOSS_S = 1.5
-KILLS = 20
+KILLS = 20  # make test-long; make test kills each kind QUICK_KILLS times (the same checks, fewer moments)
+QUICK_KILLS = 6
 LANES = 4
+KILL_COUNTS = [pytest.param(QUICK_KILLS, id=f"{QUICK_KILLS}_kills"),
+               pytest.param(KILLS, id=f"{KILLS}_kills", marks=pytest.mark.slow)]
 
 
 def _kill_group(p: subprocess.Popen) -> int:
@@ -98,10 +101,11 @@ def _lane(cmd_for, wait_ready, log_dir: Path, kills: int, seed: int, out: list, 
         errors.append(e)
 
 
-def _run_lanes(tmp_path: Path, cmd_for, wait_ready, lanes: int = LANES) -> list[dict]:
+def _run_lanes(tmp_path: Path, cmd_for, wait_ready, kills: int, lanes: int = LANES) -> list[dict]:
     out: list[dict] = []
     errors: list[BaseException] = []
-    per_lane = [KILLS // lanes + (1 if i < KILLS % lanes else 0) for i in range(lanes)]
+    lanes = min(lanes, kills)
+    per_lane = [kills // lanes + (1 if i < kills % lanes else 0) for i in range(lanes)]
     threads = [threading.Thread(target=_lane, args=(cmd_for, wait_ready, tmp_path / f"lane{i}", n, 1000 + i, out, errors))
                for i, n in enumerate(per_lane)]
     for t in threads:
@@ -110,7 +114,7 @@ def _run_lanes(tmp_path: Path, cmd_for, wait_ready, lanes: int = LANES) -> list[
         t.join(timeout=240)
     if errors:
         raise errors[0]
-    assert len(out) == KILLS
+    assert len(out) == kills
     return out
 
 
@@ -130,10 +134,11 @@ def _wait_line(p: subprocess.Popen, log_dir: Path, before: set[str]) -> None:
 
 
 @pytest.mark.timeout(300)
-def test_sigkill_recorder_20_times(tmp_path):
-    res = _run_lanes(tmp_path, _synth_cmd, _wait_line)
+@pytest.mark.parametrize("kills", KILL_COUNTS)
+def test_sigkill_recorder(tmp_path, kills):
+    res = _run_lanes(tmp_path, _synth_cmd, _wait_line, kills)
     worst = max(r["loss_s"] for r in res)
-    print(f"\n20 kills: worst loss {worst:.3f} s, mean {sum(r['loss_s'] for r in res) / len(res):.3f} s")
+    print(f"\n{kills} kills: worst loss {worst:.3f} s, mean {sum(r['loss_s'] for r in res) / len(res):.3f} s")
     assert worst <= MAX_LOSS_S
 
 
@@ -180,13 +185,14 @@ def _wait_measurement_on_disk(p: subprocess.Popen, log_dir: Path, before: set[st
 
 
 @pytest.mark.timeout(600)
-def test_sigkill_aerodisp_run_20_times(tmp_path):
+@pytest.mark.parametrize("kills", KILL_COUNTS)
+def test_sigkill_aerodisp_run(tmp_path, kills):
     why = _run_available()
     if why:
         pytest.skip(why)
     # three lanes, not four: each `aerodisp run` renders and measures 60 fps; four of them on two shared
     # cores starve the processes themselves and the delay from capture to disk grows past the bound
-    res = _run_lanes(tmp_path, _run_cmd_factory(tmp_path), _wait_measurement_on_disk, lanes=3)
+    res = _run_lanes(tmp_path, _run_cmd_factory(tmp_path), _wait_measurement_on_disk, kills, lanes=3)
     worst = max(r["loss_s"] for r in res)
-    print(f"\n20 kills of aerodisp run: worst loss {worst:.3f} s, mean {sum(r['loss_s'] for r in res) / len(res):.3f} s")
+    print(f"\n{kills} kills of aerodisp run: worst loss {worst:.3f} s, mean {sum(r['loss_s'] for r in res) / len(res):.3f} s")
     assert worst <= MAX_LOSS_S
