@@ -26,10 +26,13 @@ browser:
 	@command -v chromium >/dev/null || (apt-get update -qq && apt-get install -y -qq chromium) \
 		|| echo "make browser: could not install chromium: the ground web view's browser tests will be skipped"
 
-# `make test` stays under 10 minutes on 2 cores; suites marked `slow` (SITL, browsers under load, long
-# scenario runs) run in `make test-long`, which .ci/run runs after it.
+# `make test` stays under 10 minutes on 2 cores: two workers (pytest-xdist), each test file on one of
+# them (module fixtures are shared within a file); most tests wait on real processes and sockets, so two
+# overlap well. Suites marked `slow` (SITL, browsers, load, the long walks) run in `make test-long`,
+# one at a time, which .ci/run runs after it.
+TEST_JOBS ?= 2
 test: $(STAMP) browser
-	$(PY) -m pytest -q -p no:cacheprovider -m "not slow" tests
+	$(PY) -m pytest -q -p no:cacheprovider -m "not slow" -n $(TEST_JOBS) --dist loadfile tests
 
 test-long: $(STAMP) browser
 	$(PY) -m pytest -q -p no:cacheprovider -m slow tests

@@ -270,3 +270,19 @@ def test_time_boot_ms_stamped_after_arrival_is_dropped():
     # far ahead, many times, while TIMESYNC answers: never a new clock
     assert {ts.check_boot_ms(clock.boot(t_end) // 1_000_000 + 3_600_000, t_end + k) for k in range(5)} == {BOOT_AHEAD}
     assert ts.synced
+
+
+def test_utc_from_arrival_times_gives_way_to_time_synced_samples():
+    """Before the time sync holds, a SYSTEM_TIME is placed at its arrival (late by the link's delay:
+    30 ms on a busy host); once samples placed through the time sync agree, the estimate is theirs."""
+    from aerodisp.mavlink.utc import UtcEstimate
+
+    u = UtcEstimate()
+    true_d, late_ns = 1_797_000_000_000_000_000, 30_000_000
+    t = 10**12
+    for k in range(4):  # anchored on arrival times: biased by the delay
+        u.add(true_d - late_ns, t + k * 10**9, precise=False)
+    assert u.value() == true_d - late_ns
+    for k in range(4, 8):  # then the time sync is up: a majority is not even needed
+        u.add(true_d + (k % 2) * 1000, t + k * 10**9, precise=True)
+        assert abs(u.value() - true_d) <= 1000, (k, u.value() - true_d)

@@ -174,9 +174,10 @@ class TimeSync:
             self._reject(e)
             return "range"
         t_mono = self.to_mono_ns(time_boot_ms * 1_000_000)
-        if t_mono is None:
+        precise = t_mono is not None
+        if not precise:
             t_mono = t_recv_ns
-        verdict = self.utc.add(utc - t_mono, t_recv_ns)
+        verdict = self.utc.add(utc - t_mono, t_recv_ns, precise)
         if verdict == "outlier":
             off = (utc - t_mono - (self.utc.value() or 0)) / 1e9
             self._reject(plausible.Implausible(
