@@ -31,6 +31,25 @@ LOCK_COASTING = "coasting"  # missed a few frames, still searching its window
 LOCK_LOST = "lost"  # not seen; re-acquisition by full-frame search
 LOCK_STATES = (LOCK_LOCKED, LOCK_COASTING, LOCK_LOST)
 
+# A target's name travels in every record, the CSV, STATUSTEXT and the downlink's names table (31 bytes
+# a name): one rule, checked where names are loaded (targets files, scenarios), never cut on the way.
+TARGET_NAME_MAX_CHARS = 31
+
+
+def target_name_problem(name: object) -> str | None:
+    """Why `name` cannot be a target's name, or None when it can."""
+    if not isinstance(name, str) or not name:
+        return "must be a non-empty string"
+    if not (name.isascii() and name.isprintable()):
+        return "must be printable ASCII (it goes on air and into terminals)"
+    if name != name.strip():
+        return "must not start or end with a space"
+    if "," in name:
+        return "must not hold a comma (the CSV separator)"
+    if len(name) > TARGET_NAME_MAX_CHARS:
+        return f"must be at most {TARGET_NAME_MAX_CHARS} characters (the downlink's names table)"
+    return None
+
 
 _REGISTRY: dict[str, type] = {}
 

@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from aerodisp.config import ConfigError
+from aerodisp.messages import target_name_problem
 
 
 @dataclass(frozen=True)
@@ -152,9 +153,9 @@ def parse_targets(text: str, src: str = "targets.toml") -> TargetsSpec:
         where = f"roi[{i}]"
         _check_keys(r, {"name", "diameter_mm", "near_px", "patch_mm"}, where, w, "[[roi]]", i)
         name = r.get("name")
-        if not isinstance(name, str) or not name or "," in name or name != name.strip():
-            raise w.err("[[roi]]", i, "name", f"{where}.name: must be a non-empty string without commas, "
-                                               f"got {name!r}")
+        problem = target_name_problem(name)
+        if problem:
+            raise w.err("[[roi]]", i, "name", f"{where}.name: {problem}, got {name!r}")
         if name in names:
             raise w.err("[[roi]]", i, "name", f"{where}.name: duplicate target name {name!r}")
         names.add(name)

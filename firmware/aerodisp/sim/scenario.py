@@ -52,6 +52,7 @@ from pathlib import Path
 
 from aerodisp.config import ConfigError, load_dataclass, load_file, read_toml, rng
 from aerodisp.measure.camera import CameraProfile, load_camera_profile
+from aerodisp.messages import target_name_problem
 from aerodisp.sim.motion import DecayMotion, NoiseMotion, SineMotion
 from aerodisp.sim.uav import MountParams, UavParams
 
@@ -89,6 +90,11 @@ class RoiSpec:
     sine: tuple[SineMotion, ...] = ()
     decay: tuple[DecayMotion, ...] = ()
     noise: tuple[NoiseMotion, ...] = ()
+
+    def __post_init__(self) -> None:
+        problem = target_name_problem(self.name)
+        if problem:
+            raise ValueError(f"name: {problem}, got {self.name!r}")
 
     @property
     def patch_size_mm(self) -> tuple[float, float]:
