@@ -72,6 +72,8 @@ class Result:
         lines = self.err_lines()
         if len(lines) != 1:
             return f"{len(lines)} lines on stderr: {lines[:4]!r}"
+        if ": internal error: " in lines[0]:  # the last-resort handler: one line, but no reason of ours
+            return f"no proper message, the last-resort handler caught it: {lines[0]!r}"
         return None
 
 

@@ -22,6 +22,11 @@ def _process(args: argparse.Namespace) -> int:
     from aerodisp.analysis.series import SeriesError, read
 
     src = Path(args.input)
+    out = Path(args.out) if args.out else src.with_name(src.name.removesuffix(".csv") + "-report")
+    problem = _unwritable(out)
+    if problem:  # before the log is read: a mistake in --out costs nothing and says one thing
+        print(f"aerodisp process: --out {out}: {problem}", file=sys.stderr)
+        return 2
     try:
         loaded = read(src)
     except SeriesError as e:
@@ -30,7 +35,6 @@ def _process(args: argparse.Namespace) -> int:
     cov = loaded.coverage
     for w in cov.warnings:
         print(f"aerodisp process: warning: {w}", file=sys.stderr)
-    out = Path(args.out) if args.out else src.with_name(src.name.removesuffix(".csv") + "-report")
     results = write_report(loaded.series, out, str(src), plots=not args.no_plots, coverage=cov)
     print(f"frames: {cov.captured_frames} of {cov.expected_frames} expected over the span have a measurement "
           f"record ({cov.fraction:.1%}), {cov.missing_frames} missing" + (f"; {len(cov.warnings)} warning(s)"
@@ -44,3 +48,24 @@ def _process(args: argparse.Namespace) -> int:
                   f" coverage {a.coverage:.1%}{extra}{acc}")
     print(f"report: {out / 'report.html'}")
     return 0
+
+
+def _unwritable(folder: Path) -> str | None:
+    """Why the report cannot go into `folder` (created if missing), or None."""
+    import os
+
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        return "is a file, not a folder"
+    except OSError as e:
+        return f"cannot create it: {e.strerror}"
+    if not folder.is_dir():
+        return "is not a folder"
+    probe = folder / f".write-probe-{os.getpid()}"
+    try:
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as e:
+        return f"cannot write there: {e.strerror}"
+    return None

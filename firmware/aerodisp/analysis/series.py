@@ -262,7 +262,12 @@ def read(path: str | Path) -> Loaded:
         if truth.exists():
             read_truth_csv(truth, series)
         return Loaded(series, count([_csv_frames(p)]))
-    return read_logs(p)
+    from aerodisp.logbook.scan import LogFormatError
+
+    try:
+        return read_logs(p)
+    except LogFormatError as e:  # a file that is no log at all (what the damage checks say of it)
+        raise SeriesError(str(e)) from None
 
 
 def load(path: str | Path) -> dict[str, Series]:

@@ -91,8 +91,11 @@ def check_path(path: Path, require_magic: bool = True) -> int:
         raise LogFormatError(f"{path}: not a regular file")
     if st.st_size == 0:
         raise LogFormatError(f"{path}: empty file (0 bytes), not an MCAP log")
-    with open(path, "rb") as f:
-        head = f.read(len(MAGIC))
+    try:
+        with open(path, "rb") as f:
+            head = f.read(len(MAGIC))
+    except OSError as e:
+        raise LogFormatError(f"{path}: cannot read: {e.strerror}") from None
     if head != MAGIC and (require_magic or len(head) < len(MAGIC)):
         raise LogFormatError(f"{path}: not an MCAP file (bad magic {head[:8]!r})")
     return st.st_size
