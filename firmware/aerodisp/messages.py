@@ -21,7 +21,9 @@ from typing import Any
 
 import orjson
 
-SCHEMA_VERSION = 1
+# 1: the first logs. 2: TimeSyncSample.spread_ns / .consistent, Health.sync_state / .other_vehicles /
+# .autopilot_sysid (all optional: version-1 logs read with them None).
+SCHEMA_VERSION = 2
 
 # MAV_SEVERITY values, so events map 1:1 to STATUSTEXT.
 SEV_EMERGENCY, SEV_ALERT, SEV_CRITICAL, SEV_ERROR, SEV_WARNING, SEV_NOTICE, SEV_INFO, SEV_DEBUG = range(8)
@@ -317,6 +319,10 @@ class TimeSyncSample:
     uncertainty_ns: int = 0
     used: bool = doc("kept by the minimum-RTT filter", default=False)
     reboot: bool = False
+    spread_ns: int | None = doc("1-sigma disagreement between round trips beyond what their RTTs explain "
+                                "(the autopilot clock's own jitter); part of uncertainty_ns", default=None)
+    consistent: bool | None = doc("the kept round trips agree within their RTTs (False: the estimate "
+                                  "rests on disagreeing samples and says so in its uncertainty)", default=None)
 
 
 @record("/events")
@@ -347,6 +353,11 @@ class Health:
     recording: bool = False
     targets_locked: int = 0
     targets_total: int = 0
+    sync_state: str | None = doc("time sync: unsynced | ok | disagree (round trips disagree beyond their "
+                                 "RTTs) | slow_link (minimum RTT of a slow serial port: see SERIALn_BAUD)",
+                                 default=None)
+    autopilot_sysid: int | None = doc("the one autopilot the payload follows (chosen once)", default=None)
+    other_vehicles: int | None = doc("other systems' autopilot HEARTBEATs heard (never adopted)", default=None)
 
 
 @dataclass(slots=True)
