@@ -28,10 +28,10 @@ class _Null:
 
 
 class _Recording:
-    def start_segment(self, reason):
+    def start_segment(self, reason, holder=""):
         return True, ""
 
-    def stop_segment(self, reason):
+    def stop_segment(self, reason, holder=""):
         return True, ""
 
     def storage(self):

@@ -35,12 +35,13 @@ class DirRecording:
         self.segment: Path | None = None
         self.t_start = 0.0
         self.calls: list[str] = []
+        self.holders: set[str] = set()
 
     def _space(self) -> tuple[int, int]:
         st = os.statvfs(self.root)
         return st.f_blocks * st.f_frsize, st.f_bavail * st.f_frsize
 
-    def start_segment(self, reason: str) -> tuple[bool, str]:
+    def start_segment(self, reason: str, holder: str = "") -> tuple[bool, str]:
         self.calls.append(f"start:{reason}")
         st = self.storage()
         if not st.ok:
@@ -49,11 +50,15 @@ class DirRecording:
             self.segment = self.root / f"seg{len(self.calls):03d}"
             self.segment.mkdir()
             self.t_start = time.monotonic()
+            self.holders = set()
+        self.holders.add(holder)
         return True, ""
 
-    def stop_segment(self, reason: str) -> tuple[bool, str]:
+    def stop_segment(self, reason: str, holder: str = "") -> tuple[bool, str]:
         self.calls.append(f"stop:{reason}")
-        self.segment = None
+        self.holders.discard(holder)
+        if not self.holders or not holder:
+            self.segment = None
         return True, ""
 
     def storage(self) -> StorageStatus:
@@ -63,7 +68,7 @@ class DirRecording:
         reason = "" if ok else f"disk full: {free // MIB} MiB free, reserve {self.reserve_bytes // MIB} MiB"
         rec = self.segment is not None
         return StorageStatus(total, free, used, rec, time.monotonic() - self.t_start if rec else 0.0,
-                             self.segment.name if rec else None, ok, reason)
+                             self.segment.name if rec else None, ok, reason, tuple(sorted(self.holders)) if rec else ())
 
 
 @dataclass
@@ -237,7 +242,8 @@ def test_video_start_stop_records_a_segment(rig, tmp_path):
     status = [m for m in msgs if m.get_type() == "CAMERA_CAPTURE_STATUS"][0]
     assert status.video_status == 0 and status.recording_time_ms == 0
     assert rig.rec.segment is None and seg.is_dir()
-    assert rig.rec.calls == ["start:MAV_CMD_VIDEO_START_CAPTURE", "stop:MAV_CMD_VIDEO_STOP_CAPTURE"]
+    # the second start takes the ground's hold again on the same segment (idempotent)
+    assert rig.rec.calls == ["start:MAV_CMD_VIDEO_START_CAPTURE"] * 2 + ["stop:MAV_CMD_VIDEO_STOP_CAPTURE"]
 
 
 def test_capture_status_streams_at_the_asked_rate(rig):
@@ -320,10 +326,10 @@ def test_nan_marks_unset_optional_params(rig):
 
 
 class FailingRecording(DirRecording):
-    def start_segment(self, reason: str) -> tuple[bool, str]:
+    def start_segment(self, reason: str, holder: str = "") -> tuple[bool, str]:
         raise OSError(5, "Input/output error")
 
-    def stop_segment(self, reason: str) -> tuple[bool, str]:
+    def stop_segment(self, reason: str, holder: str = "") -> tuple[bool, str]:
         return False, "manifest write failed"
 
 

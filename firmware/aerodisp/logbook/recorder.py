@@ -39,7 +39,7 @@ from aerodisp.logbook import channels as chs
 from aerodisp.logbook import images, mcap_shims, paths
 from aerodisp.logbook import manifest as mf
 from aerodisp.logbook import storage as st
-from aerodisp.logbook.control import StorageStatus
+from aerodisp.logbook.control import HOLD_ARMING, HOLD_STARTUP, StorageStatus
 from aerodisp.logbook.digests import crc32_file
 from aerodisp.logbook.mcapfile import LogFile
 from aerodisp.logbook.repair import repair_unfinished as _repair_dir
@@ -65,6 +65,7 @@ _MANIFEST_REFRESH_S = 5.0  # counts of what could not be written reach the manif
 class _Ctl:
     op: str
     reason: str
+    holder: str
     done: threading.Event
     result: tuple[bool, str] = (False, "not run")
 
@@ -134,6 +135,7 @@ class Recorder:
         self._frames_lock = threading.Lock()
         self._state = threading.Lock()  # guards what storage()/stats() read from other threads
         self._recording = False
+        self._holders: set[str] = set()  # who holds the current segment (logbook.control)
         self._seg: _Segment | None = None
         self._seg_name: str | None = None
         self._seg_start_s = 0.0
@@ -163,7 +165,7 @@ class Recorder:
         self._thread = threading.Thread(target=self._run, name="logbook-writer", daemon=True)
         self._thread.start()
         if cfg.enabled and cfg.record_on_start:
-            self.start_segment("record_on_start")
+            self.start_segment("record_on_start", HOLD_STARTUP)
 
     # ---- called from any thread ------------------------------------------------------------
 
@@ -209,11 +211,11 @@ class Recorder:
         caller that waits for the queue to empty, e.g. synth.feed_fast)."""
         self._wake.set()
 
-    def start_segment(self, reason: str) -> tuple[bool, str]:
-        return self._control("start", reason)
+    def start_segment(self, reason: str, holder: str = "") -> tuple[bool, str]:
+        return self._control("start", reason, holder)
 
-    def stop_segment(self, reason: str) -> tuple[bool, str]:
-        return self._control("stop", reason)
+    def stop_segment(self, reason: str, holder: str = "") -> tuple[bool, str]:
+        return self._control("stop", reason, holder)
 
     def repair_unfinished(self) -> list[str]:
         """Repair what a previous run left unfinished (never the segment being recorded now)."""
@@ -231,6 +233,7 @@ class Recorder:
         with self._state:
             recording, seg, t0 = self._recording, self._seg_name, self._seg_start_s
             failed = self._failed
+            holders = tuple(sorted(self._holders)) if recording else ()
         reserve = self._reserve_to_start()
         ok, reason = True, ""
         if failed:
@@ -238,7 +241,8 @@ class Recorder:
         elif sp.free_bytes < reserve:
             ok, reason = False, f"storage low: {sp.free_bytes / MB:.0f} MB free, reserve {self.cfg.reserve_mb:.0f} MB"
         rec_s = time.monotonic() - t0 if recording else 0.0
-        return StorageStatus(sp.total_bytes, sp.free_bytes, self._used_bytes, recording, rec_s, seg, ok, reason)
+        return StorageStatus(sp.total_bytes, sp.free_bytes, self._used_bytes, recording, rec_s, seg, ok, reason,
+                             holders)
 
     def stats(self) -> dict[str, Any]:
         seg = self._seg
@@ -279,10 +283,10 @@ class Recorder:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def _control(self, op: str, reason: str) -> tuple[bool, str]:
+    def _control(self, op: str, reason: str, holder: str) -> tuple[bool, str]:
         if not self._thread.is_alive():
             return False, "logbook writer is not running"
-        ctl = _Ctl(op, reason, threading.Event())
+        ctl = _Ctl(op, reason, holder, threading.Event())
         self._q.append(ctl)  # behind the records already queued; never refused for a full queue
         self._wake.set()
         if not ctl.done.wait(_CTL_TIMEOUT_S):
@@ -338,7 +342,8 @@ class Recorder:
                 self._maybe_rotate(False)
             elif t is _Ctl:
                 try:
-                    item.result = self._start(item.reason) if item.op == "start" else self._stop(item.reason)
+                    item.result = (self._start(item.reason, item.holder) if item.op == "start"
+                                       else self._stop(item.reason, item.holder))
                 finally:
                     item.done.set()
             elif item is _STOP:
@@ -478,8 +483,16 @@ class Recorder:
 
     # ---- segments and files ------------------------------------------------------------------
 
-    def _start(self, reason: str) -> tuple[bool, str]:
+    def _hold(self, holder: str) -> None:
+        with self._state:
+            if holder == HOLD_ARMING:
+                self._holders.discard(HOLD_STARTUP)  # the flight's segment: it ends at the disarm
+            if holder:
+                self._holders.add(holder)
+
+    def _start(self, reason: str, holder: str = "") -> tuple[bool, str]:
         if self._seg is not None:
+            self._hold(holder)
             return True, f"already recording {self._seg.path.name}"
         if not self.cfg.enabled:
             return False, "logbook disabled in config"
@@ -501,16 +514,24 @@ class Recorder:
         self._seg = _Segment(path, m, lock_fd=lock, dropped_at_start=(self._dropped, self._dropped_frames))
         with self._state:
             self._recording, self._seg_name, self._seg_start_s = True, name, time.monotonic()
+            self._holders = set()
+        self._hold(holder)
         self._rate_rgb.next_ns = self._rate_depth.next_ns = None
         self._echoes.clear()
         self._open_file()
         self._emit(messages.SEV_INFO, f"recording {name} started ({reason})")
         return True, f"recording {name}"
 
-    def _stop(self, reason: str) -> tuple[bool, str]:
+    def _stop(self, reason: str, holder: str = "") -> tuple[bool, str]:
         seg = self._seg
         if seg is None:
             return True, "not recording"
+        if holder:
+            with self._state:
+                self._holders.discard(holder)
+                left = sorted(self._holders)
+            if left:
+                return True, f"{seg.path.name} goes on: held by {', '.join(left)}"
         self._emit(messages.SEV_INFO, f"recording {seg.path.name} stopped ({reason})", last=True)
         self._close_file()
         self._finish_segment(reason)

@@ -14,6 +14,10 @@ signed one from a ground station is answered DENIED (the operator must learn why
 those ACKs are rate-limited) and counted. Refusals go to the log as rate-limited Events
 (`on_event`), not one per command.
 
+VIDEO_START takes the ground's hold on the segment, VIDEO_STOP releases it (logbook.control): a
+stop while start-up or arming holds the recording, and the ground does not, is DENIED with a
+STATUSTEXT saying who holds it; the recording goes on.
+
 `handle(msg, t_mono_ns)` and `tick(t_mono_ns)` may run on different threads (the link's reader
 and its ticker): one lock guards the state.
 """
@@ -29,7 +33,7 @@ from typing import Any
 
 from aerodisp import __version__
 from aerodisp.config import DEFAULT_GCS_SYSTEMS
-from aerodisp.logbook.control import RecordingControl, StorageStatus
+from aerodisp.logbook.control import HOLD_GROUND, RecordingControl, StorageStatus
 from aerodisp.mavlink import mavlink2 as mav2
 from aerodisp.mavlink.rejects import RateLimit, RejectTally
 from aerodisp.mavlink.signing import carries_signature
@@ -321,13 +325,14 @@ class CameraComponent:
 
     def _start(self, status_hz: float, t_ns: int):
         st = self._poll(t_ns, announce=False)
-        if st.recording:
+        if st.recording:  # already recording (start-up, arming): the ground takes its hold too
+            ok, why = self._call(self.recording.start_segment, "MAV_CMD_VIDEO_START_CAPTURE", HOLD_GROUND)
             self._status_hz = status_hz
-            return mav2.MAV_RESULT_ACCEPTED, self._reply_capture_status
+            return mav2.MAV_RESULT_ACCEPTED if ok else mav2.MAV_RESULT_FAILED, self._reply_capture_status
         if not st.ok:
             self.texts.send(SEV_ERROR, f"camera: recording refused: {st.reason or 'storage not ok'}", t_ns)
             return mav2.MAV_RESULT_DENIED, None
-        ok, why = self._call(self.recording.start_segment, "MAV_CMD_VIDEO_START_CAPTURE")
+        ok, why = self._call(self.recording.start_segment, "MAV_CMD_VIDEO_START_CAPTURE", HOLD_GROUND)
         if not ok:
             self.texts.send(SEV_ERROR, f"camera: recording refused: {why}", t_ns)
             return mav2.MAV_RESULT_DENIED, None
@@ -342,16 +347,21 @@ class CameraComponent:
         st = self._poll(t_ns, announce=False)
         if not st.recording:
             return mav2.MAV_RESULT_ACCEPTED, self._reply_capture_status  # already stopped: idempotent
-        ok, why = self._call(self.recording.stop_segment, "MAV_CMD_VIDEO_STOP_CAPTURE")
+        if HOLD_GROUND not in st.holders:
+            # start-up or arming began it: a ground stop releases only the ground's own hold
+            self.texts.send(SEV_WARNING, f"camera: not stopped: recording held by {', '.join(st.holders)}, "
+                                         "not by the ground", t_ns)
+            return mav2.MAV_RESULT_DENIED, self._reply_capture_status
+        ok, why = self._call(self.recording.stop_segment, "MAV_CMD_VIDEO_STOP_CAPTURE", HOLD_GROUND)
         if not ok:
             self.texts.send(SEV_ERROR, f"camera: stop failed: {why}", t_ns)
             return mav2.MAV_RESULT_FAILED, self._poll
         return mav2.MAV_RESULT_ACCEPTED, self._poll
 
     @staticmethod
-    def _call(fn, reason: str) -> tuple[bool, str]:
+    def _call(fn, reason: str, holder: str) -> tuple[bool, str]:
         try:
-            ok, why = fn(reason)
+            ok, why = fn(reason, holder)
             return bool(ok), str(why)
         except Exception as e:  # the recorder's failure must become a NACK, not a dead link thread
             return False, f"{type(e).__name__}: {e}"

@@ -1,6 +1,8 @@
 """Recording segments that follow the autopilot's arming state (logbook.segments_follow_arming).
 
-Armed -> a segment starts ("armed"); disarmed -> it is finished ("disarmed"). Only transitions act:
+Armed -> a segment starts ("armed", held by arming; a start-up segment running is taken over);
+disarmed -> arming's hold is released and the segment finishes unless the ground holds it too
+(logbook.control). Only transitions act:
 the first HEARTBEAT seen sets the state (starting a segment if the vehicle is already armed), so a
 disarmed vehicle never stops a segment the operator started from the ground. Only the payload's own
 autopilot counts (`autopilot_sysid`, the link's): ArduPilot forwards other vehicles' HEARTBEATs too.
@@ -10,7 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from aerodisp.logbook.control import RecordingControl
+from aerodisp.logbook.control import HOLD_ARMING, RecordingControl
 from aerodisp.messages import SEV_INFO, SEV_WARNING, Event
 from aerodisp.timebase import now_ns
 
@@ -43,9 +45,10 @@ class ArmingSegments:
             return
         self.transitions += 1
         if armed:
-            ok, why = self._rec.start_segment("armed")
+            ok, why = self._rec.start_segment("armed", HOLD_ARMING)
             text = "armed: recording" if ok else f"armed, but recording refused: {why}"
         else:
-            ok, why = self._rec.stop_segment("disarmed")
-            text = "disarmed: recording finished" if ok else f"disarmed: {why}"
+            ok, why = self._rec.stop_segment("disarmed", HOLD_ARMING)
+            still = ok and self._rec.storage().recording  # the ground holds it too (logbook.control)
+            text = f"disarmed: {why}" if still or not ok else "disarmed: recording finished"
         self._on_event(Event(now_ns(), SEV_INFO if ok else SEV_WARNING, "logbook", text))

@@ -31,6 +31,7 @@ from typing import Any
 from aerodisp import __version__
 from aerodisp.capture.base import CaptureError, FrameSource
 from aerodisp.config import ConfigError, PayloadConfig
+from aerodisp.logbook.control import HOLD_STARTUP
 from aerodisp.mavlink.transport import PortInUse
 from aerodisp.messages import (
     LOCK_LOCKED,
@@ -273,7 +274,7 @@ class Payload:
         self._print_event(ev)
 
     def _print_event(self, ev: Event) -> None:
-        if ev.severity <= SEV_WARNING or ev.severity == SEV_INFO:
+        if ev.severity <= SEV_INFO:  # NOTICE too ("autopilot talks again"); DEBUG stays in the log
             self._line(f"[{ev.source}] {ev.text}", keep=True)
 
     # ------------------------------------------------------------------ measurement loop
@@ -414,7 +415,7 @@ class Payload:
 
     def _run_built(self) -> int:
         if self.recorder is not None and self.cfg.logbook.record_on_start:
-            ok, why = self.recorder.start_segment("start")
+            ok, why = self.recorder.start_segment("start", HOLD_STARTUP)
             if not ok:
                 self.publish_event(Event(now_ns(), SEV_WARNING, "logbook", f"recording refused: {why}"))
         if self.link is not None:
