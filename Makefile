@@ -8,7 +8,7 @@ STAMP := $(VENV)/.installed-stamp
 DURATION ?=
 CONFIG ?= services/aerodisp.toml
 
-.PHONY: run test test-long bench lint venv clean verify-units browser
+.PHONY: run sitl test test-long bench lint venv clean verify-units browser
 
 venv: $(STAMP)
 
@@ -20,6 +20,10 @@ $(STAMP): pyproject.toml
 
 run: $(STAMP)
 	$(VENV)/bin/aerodisp run --config $(CONFIG) --rig sim --log-dir logs $(if $(DURATION),--duration $(DURATION),)
+
+# Real ArduCopter SITL (../shared/tools/sitl) with the payload (simulated camera) pointed at it.
+sitl: $(STAMP)
+	$(VENV)/bin/aerodisp sim ardupilot --with-payload --log-dir logs $(if $(DURATION),--duration $(DURATION),)
 
 # Debian's chromium renders the ground web view in tests/integration/test_ground_web.py (skipped without it).
 browser:

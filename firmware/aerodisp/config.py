@@ -220,6 +220,9 @@ class MavlinkConfig:
     # the autopilot or mavlink-router sends there), "udpout:HOST:PORT", "serial:/dev/serial0:921600",
     # "pty:/dev/pts/N" or "fd:N". The default is where the simulated autopilot's companion link sends.
     autopilot: str = "udpin:127.0.0.1:14560"
+    # The one autopilot the payload follows: 0 = the first autopilot HEARTBEAT heard on this link.
+    # ArduPilot forwards other vehicles' heartbeats to every link: those are counted, never adopted.
+    autopilot_system: int = field(default=0, metadata=rng(0, 255))
     source_system: int = field(default=1, metadata=rng(1, 255))
     companion_component: int = field(default=191, metadata=rng(1, 255))
     camera_component: int = field(default=100, metadata=rng(1, 255))
@@ -278,6 +281,9 @@ class DownlinkConfig:
 
 @dataclass(frozen=True)
 class SimAutopilotConfig:
+    # On the simulated rig `aerodisp run` starts this simulated autopilot; false: it does not, and the
+    # simulated camera runs against the real autopilot (or SITL) at mavlink.autopilot.
+    enabled: bool = True
     # Companion link of the simulated autopilot (connection string as mavlink.autopilot):
     # "udpout:127.0.0.1:14560" sends to where the payload listens by default, or "pty:/dev/pts/N".
     companion: str = "udpout:127.0.0.1:14560"

@@ -91,10 +91,13 @@ def test_euler_fallback_and_stale():
     tag = tagger.tag(t_ns)
     assert not tag.stale and tag.pos_ned_m is None
     assert angle_deg(tag.q_wxyz, traj.state(1.025).q_wxyz) < 0.02
-    # 0.3 s after the last message: held (extrapolation is bounded) and flagged stale
-    late = T0 + 2_250_000_000
-    tag = tagger.tag(late)
-    assert tag.stale and tag.age_ns == pytest.approx(late - (T0 + 1_950_000_000))
+    # 0.15 s after the last message: extrapolated for one interval, then held: still fresh
+    held = T0 + 2_100_000_000
+    tag = tagger.tag(held)
+    assert not tag.stale and tag.age_ns == pytest.approx(held - (T0 + 1_950_000_000))
+    # 0.3 s after it (stale_after 0.2 s): nothing carried, flagged stale
+    tag = tagger.tag(T0 + 2_250_000_000)
+    assert tag.stale and tag.q_wxyz is None and tag.age_ns is None
 
 
 def test_series_slides_and_rejects_out_of_order():

@@ -31,11 +31,12 @@ from aerodisp.mavlink import mavlink2, signing, utc
 from aerodisp.mavlink.rejects import RejectTally
 from aerodisp.mavlink.streams import MavParser, RateMeter, StreamRequester
 from aerodisp.mavlink.tagging import Tagger
-from aerodisp.mavlink.timesync import BOOT_AHEAD, BOOT_BEHIND, BOOT_REBOOT, TimeSync
+from aerodisp.mavlink.timesync import BOOT_AHEAD, BOOT_BEHIND, BOOT_REBOOT, SLOW_LINK_MIN_RTT_NS, TimeSync
 from aerodisp.mavlink.transport import TransportError, UdpTransport, make_transport
 from aerodisp.timebase import now_ns
 
 RX_POLL_S = 0.05
+SYNC_STATE_REPORT_NS = 60_000_000_000
 TIMER_STEP_S = 0.005
 _TIMED = ("ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT")
 
@@ -61,6 +62,14 @@ class LinkStatus:
     rejected: dict[str, int] = field(default_factory=dict)  # implausible or foreign input, by reason
     signing: bool = False  # a signing key is configured: what we send is signed
     signatures: dict[str, int] = field(default_factory=dict)  # received: good, bad, replayed, ...
+    other_vehicles: dict[int, int] = field(default_factory=dict)  # other systems' autopilot heartbeats, by id
+
+
+def slow_link_text(min_rtt_ns: int | None) -> str:
+    """The warning for a slow serial link (doctor and the status say the same)."""
+    rtt = "?" if min_rtt_ns is None else f"{min_rtt_ns / 1e6:.1f}"
+    return (f"time sync: minimum TIMESYNC round trip {rtt} ms (over {SLOW_LINK_MIN_RTT_NS / 1e6:.0f} ms): a slow "
+            "serial link; set SERIALn_BAUD = 921 (921600) on the autopilot port the payload uses (docs/mavlink.md)")
 
 
 class _LinkFile:
@@ -86,14 +95,16 @@ class AutopilotLink:
         self.rejects = RejectTally("rejected from the autopilot link")
         self.timesync = TimeSync(on_reject=self._reject)
         self._synced_since_ns: int | None = None
-        self._last_timesync_ns = 0
+        self._next_timesync_ns = 0
         self._peer_heard_ns: int | None = None  # udpin: the autopilot last spoke from transport.peer
         self.tagger = Tagger(cfg.stale_after_s, on_reject=self._reject)
         self.rates = RateMeter()
         self.requester = StreamRequester(cfg.streams_hz())
         self._lock = threading.Lock()
         self._encoders: list[signing.SharedEncoder] = []
-        self.autopilot_sysid: int | None = None
+        self.autopilot_sysid: int | None = None  # chosen once (mavlink.autopilot_system or the first heard)
+        self.other_vehicles: dict[int, int] = {}  # system id -> autopilot HEARTBEATs heard (never adopted)
+        self._other_reported_ns = 0
         self.autopilot_compid = mavlink2.MAV_COMP_ID_AUTOPILOT1
         self._mav = self.encoder(cfg.companion_component)
         self._handlers: list[Callable[[Any, int], None]] = []
@@ -106,6 +117,8 @@ class AutopilotLink:
         self._reopen_at_ns: int | None = None
         self._backoff_s = 0.5
         self._sync_lost_reported = False
+        self._sync_state = "unsynced"
+        self._sync_state_reported: dict[str, int] = {}
         self.rx_msgs = self.rx_bytes = self.tx_msgs = self.tx_errors = 0
         self.reconnects = 0
         self.reboots = 0
@@ -145,6 +158,16 @@ class AutopilotLink:
         period = int(1e9 / hz)
         self._tickers.append([fn, period, now_ns() + period])
 
+    def sync_state(self) -> str:
+        """unsynced | ok | disagree (round trips disagree beyond their RTTs: the stated uncertainty
+        says how much) | slow_link (the minimum RTT of a slow serial port: set SERIALn_BAUD)."""
+        ts = self.timesync
+        if not ts.synced:
+            return "unsynced"
+        if ts.slow_link:
+            return "slow_link"
+        return "disagree" if ts.status().consistent is False else "ok"
+
     def tag(self, t_mono_ns: int) -> messages.TelemetryTag:
         return self.tagger.tag(t_mono_ns, self.timesync)
 
@@ -158,7 +181,8 @@ class AutopilotLink:
                           handler_errors=self.handler_errors, timer_errors=self.timer_errors,
                           dispatch_errors=self.dispatch_errors, connection=str(self.transport.ep),
                           use_message_interval=self.requester.use_interval, rejected=self.rejects.snapshot(),
-                          signing=self.signing_key is not None, signatures=self.parser.signature_counts())
+                          signing=self.signing_key is not None, signatures=self.parser.signature_counts(),
+                          other_vehicles=dict(self.other_vehicles))
 
     @property
     def local_port(self) -> int:
@@ -289,13 +313,12 @@ class AutopilotLink:
             src_comp == self.autopilot_compid
         if tp == "HEARTBEAT" and src_comp == mavlink2.MAV_COMP_ID_AUTOPILOT1 and \
                 m.autopilot != mavlink2.MAV_AUTOPILOT_INVALID and m.type != mavlink2.MAV_TYPE_GCS:
-            self._on_autopilot_heartbeat(src_sys, t_rx)
-            from_ap = True
+            from_ap = self._on_autopilot_heartbeat(src_sys, t_rx)
         if from_ap:
             self._last_rx_ns = t_rx
             if self._state == "stale":
                 self._set_state("up", "autopilot talks again", messages.SEV_NOTICE)
-                self.requester.reset()
+                self.requester.reset(t_rx)
         self.rates.mark(tp, t_rx)
         if tp == "TIMESYNC":
             # only the autopilot's answers: a ground station that answers our (forwarded) requests
@@ -352,20 +375,48 @@ class AutopilotLink:
             self._event(messages.SEV_WARNING, "UTC re-anchored: the autopilot's GPS time stepped and "
                                               f"{utc.MIN_AGREE}+ SYSTEM_TIME agree on the new one")
 
-    def _on_autopilot_heartbeat(self, sysid: int, t_rx: int) -> None:
-        if self.autopilot_sysid != sysid:
-            self.autopilot_sysid = sysid
-            with self._lock:
-                for enc in self._encoders:
-                    enc.srcSystem = sysid
+    def _on_autopilot_heartbeat(self, sysid: int, t_rx: int) -> bool:
+        """An autopilot's HEARTBEAT; True if it is ours. The autopilot is chosen once: the configured
+        system id, or the first heard. Any other system's is another vehicle (ArduPilot forwards
+        every heartbeat to every link): counted and reported, never adopted; taking a new system id
+        needs a restart or mavlink.autopilot_system."""
+        if self.autopilot_sysid is None and self.cfg.autopilot_system in (0, sysid):
+            self._adopt(sysid)
+        if sysid != self.autopilot_sysid:
+            self._on_other_vehicle(sysid, t_rx)
+            return False
         self._last_hb_ns = t_rx
         self._backoff_s = 0.5
         if self._state in ("connecting", "down"):
             self._set_state("up", f"autopilot system {sysid} on {self.transport.ep}", messages.SEV_INFO)
+        return True
+
+    def _adopt(self, sysid: int) -> None:
+        with self._lock:
+            self.autopilot_sysid = sysid
+            for enc in self._encoders:  # the camera and every payload component speak as its system
+                enc.srcSystem = sysid
+
+    def _on_other_vehicle(self, sysid: int, t_rx: int) -> None:
+        first = sysid not in self.other_vehicles
+        self.other_vehicles[sysid] = self.other_vehicles.get(sysid, 0) + 1
+        ours = self.autopilot_sysid
+        if first:
+            follows = f"the payload follows system {ours}" if ours is not None else \
+                f"the payload waits for system {self.cfg.autopilot_system} (mavlink.autopilot_system)"
+            self._event(messages.SEV_NOTICE, f"other vehicle seen: system {sysid} (ignored; {follows}); "
+                                             f"other vehicles seen: {len(self.other_vehicles)}")
+        elif ours is not None and self._state == "stale" and t_rx - self._other_reported_ns > 30e9:
+            self._other_reported_ns = t_rx
+            self._event(messages.SEV_WARNING, f"autopilot system {ours} is silent while system {sysid} talks on "
+                                              f"this link: not adopted (restart, or set mavlink.autopilot_system)")
 
     def _on_reboot(self, why: str) -> None:
+        """Whatever the autopilot said before the reboot is gone: its boot clock and its position frame
+        (a new EKF origin). The tagger forgets it, so no later frame is tagged with it."""
         self.reboots += 1
-        self.requester.reset()
+        self.tagger.clear()
+        self.requester.reset(now_ns())
         self.rates.clear()
         self._event(messages.SEV_WARNING, f"autopilot reboot detected ({why}); streams requested again")
 
@@ -373,7 +424,8 @@ class AutopilotLink:
         ts_period = int(1e9 / self.cfg.timesync_hz)
         t = now_ns()
         # [job, period_ns, next_ns]: own jobs first, then the registered tickers
-        jobs = [[self._send_heartbeat, 1_000_000_000, t], [self._send_timesync, ts_period, t + ts_period // 2],
+        self._next_timesync_ns = t + ts_period // 2
+        jobs = [[self._send_heartbeat, 1_000_000_000, t], [self._send_timesync, 10_000_000, t],
                 [self._request_streams, 250_000_000, t], [self._watchdog, 100_000_000, t]]
         while not self._stop.is_set():
             t = now_ns()
@@ -386,6 +438,26 @@ class AutopilotLink:
                 except Exception:  # noqa: BLE001 - the timer must outlive any one job
                     self.timer_errors += 1
             self._stop.wait(TIMER_STEP_S)
+
+    def _report_sync_state(self, t: int) -> None:
+        """An event when the sync state changes to or from a warning (at most one a minute per state)."""
+        state = self.sync_state()
+        if state == self._sync_state or state == "unsynced":
+            return
+        prev, self._sync_state = self._sync_state, state
+        if t - self._sync_state_reported.get(state, -SYNC_STATE_REPORT_NS) < SYNC_STATE_REPORT_NS:
+            return
+        self._sync_state_reported[state] = t
+        st = self.timesync.status()
+        if state == "slow_link":
+            self._event(messages.SEV_WARNING, slow_link_text(st.min_rtt_ns))
+        elif state == "disagree":
+            self._event(messages.SEV_WARNING, f"time sync: round trips disagree by {(st.spread_ns or 0) / 1e6:.2f} ms "
+                                              f"beyond their RTTs; stated uncertainty "
+                                              f"{(st.uncertainty_ns or 0) / 1e6:.2f} ms")
+        elif prev in ("slow_link", "disagree"):
+            self._event(messages.SEV_INFO, f"time sync: round trips agree again "
+                                           f"({(st.uncertainty_ns or 0) / 1e3:.0f} us)")
 
     def _send_heartbeat(self, t: int) -> None:
         self._mav.heartbeat_send(mavlink2.MAV_TYPE_ONBOARD_CONTROLLER, mavlink2.MAV_AUTOPILOT_INVALID,
@@ -402,9 +474,12 @@ class AutopilotLink:
         elif self._synced_since_ns is None:
             self._synced_since_ns = t
         steady = self._synced_since_ns is not None and t - self._synced_since_ns > self.cfg.timesync_fast_s * 1e9
-        if steady and t - self._last_timesync_ns < 1e9 / self.cfg.timesync_steady_hz:
+        period = int(1e9 / (self.cfg.timesync_steady_hz if steady else self.cfg.timesync_hz))
+        if t < self._next_timesync_ns:
             return
-        self._last_timesync_ns = t
+        # on a grid (next = last due + period), so a late timer tick does not stretch the period
+        nxt = self._next_timesync_ns + period
+        self._next_timesync_ns = nxt if nxt > t else t + period
         self._mav.timesync_send(0, self.timesync.request(now_ns()))
 
     def _request_streams(self, t: int) -> None:
@@ -422,6 +497,7 @@ class AutopilotLink:
         totals = self.rejects.due(t)
         if totals is not None:
             self._event(messages.SEV_WARNING, totals)
+        self._report_sync_state(t)
         last = self.timesync.last_sample_ns
         if last is not None and t - last > self.cfg.sync_lost_after_s * 1e9 and not self._sync_lost_reported:
             self._sync_lost_reported = True

@@ -238,9 +238,12 @@ class StreamRequester:
         self.requests_sent = 0
         self._rounds_without_ack = 0
 
-    def reset(self) -> None:
-        """After an autopilot reboot or a reconnect: everything must be asked for again."""
-        self._want = {k: _Want(v) for k, v in self.streams_hz.items()}
+    def reset(self, now_ns: int) -> None:
+        """After an autopilot reboot or a reconnect: everything must be asked for again, except what
+        was asked within GRACE_NS (the link talked again, then the reboot was detected: one round of
+        requests, not two; a request that did not take is repeated by `due` as usual)."""
+        self._want = {k: w if w.sends and now_ns - w.requested_ns < self.GRACE_NS else _Want(w.hz)
+                      for k, w in self._want.items()}
         self._rounds_without_ack = 0
 
     def on_ack(self, command: int, result: int) -> None:

@@ -13,9 +13,12 @@ stored rows; where extrapolating two of them would leave the plausible range (a 
 pole, a speed past the limit) the newest row is held instead, so a tag never holds a value no
 autopilot could send.
 
-`age_ns` of a tag: capture instant minus the time of the newest message used, over all streams
-(negative when the capture lies between two messages). `stale`: no attitude, or some stream that
-has delivered before has nothing within `stale_after_s` before the capture instant.
+A stream's value is carried only while it is fresh: its last message at or before the capture
+instant is at most `stale_after_s` old. Beyond that the field is left out (None) and the tag is
+`stale`, so a held value never passes for a current one (after an autopilot reboot the link also
+clears the tagger: the old position frame is gone). `age_ns` of a tag: capture instant minus the
+time of the newest message used, over the streams carried (negative when the capture lies between
+two messages). `stale`: no attitude, or some stream that has delivered before is not fresh.
 """
 
 from __future__ import annotations
@@ -174,16 +177,21 @@ class Tagger:
                 row = s.v[i1].copy()  # extrapolated out of range: hold the newest
         return row, int(s.t[max(i0, i1)])
 
+    def _fresh(self, name: str, t_ns: int) -> bool:
+        """The stream has a message within stale_after_s at or before t_ns (or just after it, for a
+        capture before the first message)."""
+        s = self.series[name]
+        if not s.n:
+            return False
+        prev = s.before(t_ns)
+        return (int(s.t[0]) - t_ns if prev is None else t_ns - prev) <= self.stale_ns
+
     def _attitude(self, t_ns: int):
-        for name in (self.QUAT, self.EULER):
-            s = self.series[name]
-            b = s.bracket(t_ns)
-            if b is None:
+        for name in (self.QUAT, self.EULER):  # quaternions stopped arriving: the euler stream may be live
+            if not self._fresh(name, t_ns):
                 continue
-            newest = int(s.t[s.n - 1])
-            if name == self.QUAT and t_ns - newest > self.stale_ns and self.series[self.EULER].n:
-                continue  # quaternions stopped arriving: the euler stream may still be live
-            i0, i1, u = b
+            s = self.series[name]
+            i0, i1, u = s.bracket(t_ns)
             q = s.v[i0].copy() if i0 == i1 else slerp(s.v[i0], s.v[i1], u)
             return q, int(s.t[max(i0, i1)]), name
         return None, None, None
@@ -191,17 +199,12 @@ class Tagger:
     def tag(self, t_ns: int, sync=None) -> messages.TelemetryTag:
         tag = messages.TelemetryTag()
         with self._lock:
-            q, t_q, att_name = self._attitude(t_ns)
-            loc, t_loc = self._lerp(self.LOCAL, t_ns)
-            glob, t_glob = self._lerp(self.GLOBAL, t_ns)
+            q, t_q, _ = self._attitude(t_ns)
+            loc, t_loc = self._lerp(self.LOCAL, t_ns) if self._fresh(self.LOCAL, t_ns) else (None, None)
+            glob, t_glob = self._lerp(self.GLOBAL, t_ns) if self._fresh(self.GLOBAL, t_ns) else (None, None)
             used = [t for t in (t_q, t_loc, t_glob) if t is not None]
-            stale = q is None
-            for name in (att_name, self.LOCAL, self.GLOBAL):
-                if name is None or not self.series[name].n:
-                    continue
-                prev = self.series[name].before(t_ns)
-                if prev is None or t_ns - prev > self.stale_ns:
-                    stale = True
+            # stale: no attitude, or a stream that has delivered has nothing recent (left out of the tag)
+            stale = q is None or any(self.series[n].n and not self._fresh(n, t_ns) for n in (self.LOCAL, self.GLOBAL))
         if q is not None:
             tag.q_wxyz = tuple(float(x) for x in q)
         if loc is not None:

@@ -4,6 +4,7 @@
     aerodisp sim render-one OUT.png --scenario FILE [--t S] [--depth-out D.png] [--seed N] [--camera PROFILE]
     aerodisp sim info --scenario FILE [--camera PROFILE]
     aerodisp sim autopilot ...      (sim/autopilot_cli.py, when present)
+    aerodisp sim ardupilot ...      real ArduCopter SITL with the payload pointed at it (sim/ardupilot_cli.py)
 
 Other modules add subcommands by appending `f(sim_subparsers)` to EXTRA_SIM_COMMANDS.
 """
@@ -54,6 +55,9 @@ def register(subparsers) -> None:
     else:
         if autopilot_cli.register not in EXTRA_SIM_COMMANDS:
             autopilot_cli.register(sim_sub)
+    from aerodisp.sim import ardupilot_cli
+
+    ardupilot_cli.register(sim_sub)
     for f in EXTRA_SIM_COMMANDS:
         f(sim_sub)
 

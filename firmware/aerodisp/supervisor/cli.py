@@ -22,16 +22,27 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--log-dir", metavar="DIR", help="where segments go (default: $STATE_DIRECTORY/logs, else "
                                                    "logbook.log_dir)")
     p.add_argument("--no-mavlink", action="store_true", help="run without the autopilot link")
+    p.add_argument("--autopilot", metavar="CONN", help="override mavlink.autopilot, e.g. udpin:127.0.0.1:14560")
+    p.add_argument("--no-sim-autopilot", action="store_true",
+                   help="simulated rig without its simulated autopilot (sim_autopilot.enabled = false): "
+                        "the simulated camera with a real autopilot or SITL")
     p.set_defaults(func=_run)
 
 
 def _run(args: argparse.Namespace) -> int:
-    from aerodisp.config import load_payload_config
+    from aerodisp.config import ConfigError, load_payload_config
     from aerodisp.supervisor.payload import Payload, default_log_dir
 
     cfg = load_payload_config(args.config)
     if args.no_mavlink:
         cfg = dataclasses.replace(cfg, mavlink=dataclasses.replace(cfg.mavlink, enabled=False))
+    if args.autopilot:
+        try:
+            cfg = dataclasses.replace(cfg, mavlink=dataclasses.replace(cfg.mavlink, autopilot=args.autopilot))
+        except ValueError as e:
+            raise ConfigError(f"--autopilot: {e}") from None
+    if args.no_sim_autopilot:
+        cfg = dataclasses.replace(cfg, sim_autopilot=dataclasses.replace(cfg.sim_autopilot, enabled=False))
     rig = args.rig or cfg.rig.kind
     payload = Payload(cfg, rig, default_log_dir(cfg, args.log_dir), args.duration)
     return payload.run()

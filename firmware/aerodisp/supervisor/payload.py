@@ -170,6 +170,8 @@ class Payload:
                "--scenario", str(self.cfg.resolve(self.cfg.rig.scenario)),
                "--seed", str(self.cfg.rig.seed), "--epoch-ns", str(self.epoch_ns),
                "--companion", sa.companion, "--gcs", sa.gcs, "--parent-pid", str(os.getpid())]
+        if self.cfg.source:  # the rest of [sim_autopilot] (system id, drift...) from this run's config
+            cmd += ["--config", str(self.cfg.source)]
         self._autopilot = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                                            stderr=subprocess.PIPE, text=True)
 
@@ -220,7 +222,7 @@ class Payload:
 
     def _build_mavlink(self, roi_names: list[str], signing_key: bytes | None) -> None:
         mc = self.cfg.mavlink
-        if self.rig == "sim":
+        if self.rig == "sim" and self.cfg.sim_autopilot.enabled:
             self._start_autopilot_sim()
         if self.recorder is not None:
             from aerodisp.mavlink.camera import CameraComponent, CameraInfo
@@ -356,6 +358,9 @@ class Payload:
             h.link_state = ls.state
             h.link_rx_errors = ls.rx_errors
             h.sync_uncertainty_ns = self.link.timesync.uncertainty_ns
+            h.sync_state = self.link.sync_state()
+            h.autopilot_sysid = ls.autopilot_sysid
+            h.other_vehicles = len(ls.other_vehicles)
         if self.recorder is not None:
             ss = self.recorder.storage()
             h.storage_free_bytes = ss.free_bytes
@@ -374,9 +379,12 @@ class Payload:
         rec = "REC" if h.recording else "idle"
         free = f"{h.storage_free_bytes / 1e9:.1f}GB" if h.storage_free_bytes is not None else "-"
         sync = f"{h.sync_uncertainty_ns / 1e3:.0f}us" if h.sync_uncertainty_ns is not None else "-"
+        if h.sync_state not in (None, "ok", "unsynced"):
+            sync += f"({h.sync_state})"
+        others = f" others={h.other_vehicles}" if h.other_vehicles else ""
         return (f"t={elapsed_s:6.1f}s fps={h.camera_fps:5.1f} frames={h.frames} drops={h.drops} "
                 f"lat={h.latency_ms:.2f}ms locked={h.targets_locked}/{h.targets_total} "
-                f"link={h.link_state} rxerr={h.link_rx_errors} sync={sync} log={rec} free={free}")
+                f"link={h.link_state}{others} rxerr={h.link_rx_errors} sync={sync} log={rec} free={free}")
 
     def _check_autopilot(self) -> None:
         p = self._autopilot
