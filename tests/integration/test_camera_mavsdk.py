@@ -12,8 +12,6 @@ import dataclasses
 import socket
 import threading
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -24,6 +22,7 @@ from aerodisp.logbook.recorder import Recorder
 from aerodisp.mavlink import mavutil
 from aerodisp.mavlink.camera import CameraComponent, CameraInfo
 from aerodisp.messages import SessionInfo
+from mavsdk_helpers import mavsdk_ground, wait_for
 
 pytestmark = pytest.mark.timeout(90)
 CAM_COMP = 100
@@ -39,32 +38,6 @@ def make_recorder(log_dir: Path) -> Recorder:
     cfg = LogbookConfig(log_dir=str(log_dir), record_on_start=False, reserve_mb=1.0, flush_interval_s=0.2)
     return Recorder(cfg, log_dir, SessionInfo(t_mono_ns=time.monotonic_ns(), software_version="test", config_toml="",
                                                    camera_toml="", targets_toml="", rig="sim"))
-
-
-@contextmanager
-def mavsdk_ground(port: int) -> Iterator:
-    from mavsdk import ComponentType, Configuration, Mavsdk
-
-    m = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
-    try:
-        assert m.add_any_connection(f"udpin://127.0.0.1:{port}").name == "SUCCESS"
-        yield m
-    finally:
-        m.destroy()
-
-
-def wait_for(fn, timeout_s: float, what: str):
-    t_end = time.monotonic() + timeout_s
-    last_exc: Exception | None = None
-    while time.monotonic() < t_end:
-        try:
-            v = fn()
-            if v:
-                return v
-        except Exception as e:  # MAVSDK raises CameraError(UNAVAILABLE) until data arrives
-            last_exc = e
-        time.sleep(0.1)
-    raise AssertionError(f"{what} not within {timeout_s} s (last error: {last_exc})")
 
 
 def exercise_camera(m, recorder: Recorder, log_dir: Path) -> dict:

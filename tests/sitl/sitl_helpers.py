@@ -25,7 +25,7 @@ from pathlib import Path
 import pytest
 
 from aerodisp.mavlink import mavutil
-from aerodisp.sim.ardupilot import SITL_DIR, Sitl, SitlParams, port_params, sitl_binary, wait_for
+from aerodisp.sim.ardupilot import SITL_DIR, Sitl, SitlParams, sitl_binary, wait_for
 
 ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_CONFIG = ROOT / "services" / "aerodisp.toml"
@@ -76,7 +76,7 @@ class PayloadRun:
 
     config: Path
     log_dir: Path
-    port: int
+    port: int = field(default_factory=lambda: free_udp_port())
     proc: subprocess.Popen | None = None
     lines: list[tuple[int, str]] = field(default_factory=list)
 
@@ -220,3 +220,84 @@ def tags(log_dir: Path) -> list[tuple[int, dict]]:
     """(frame capture t_mono_ns, telemetry tag) of every Measurement with a tag."""
     return [(r["t_mono_ns"], r["telemetry"]) for _t, _lt, r in read_topics(log_dir, {"/aerodisp/measurement"})
             if r.get("telemetry")]
+
+
+class Pilot(Mav):
+    """A ground station flying the copter the way a pilot script does: GUIDED, arm, take off, LAND.
+    Its own streams (LOCAL_POSITION_NED, HEARTBEAT) tell it where the vehicle is."""
+
+    def __init__(self, target: int = 1):
+        super().__init__(sysid=255, compid=190)
+        self.target = target
+        self.z_m: float | None = None
+        self.armed: bool | None = None
+        self.texts: list[str] = []
+        self.acks: list[tuple[int, int]] = []
+        self._rx = threading.Thread(target=self._listen, daemon=True)
+
+    def start(self) -> Pilot:
+        super().start()
+        self._rx.start()
+        return self
+
+    def _listen(self) -> None:
+        while not self._stop.is_set():
+            try:
+                m = self.conn.recv_match(blocking=True, timeout=0.1)
+            except OSError:
+                return
+            if m is None or m.get_srcSystem() != self.target:
+                continue
+            tp = m.get_type()
+            if tp == "LOCAL_POSITION_NED":
+                self.z_m = m.z
+            elif tp == "HEARTBEAT" and m.get_srcComponent() == 1:
+                self.armed = bool(m.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+            elif tp == "STATUSTEXT":
+                self.texts.append(m.text)
+            elif tp == "COMMAND_ACK":
+                self.acks.append((m.command, m.result))
+
+    def command(self, command: int, *params: float, component: int = 1) -> None:
+        p = list(params) + [0.0] * (7 - len(params))
+        self.send("command_long_send", self.target, component, command, 0, *p)
+
+    def ask_position(self) -> None:
+        self.command(mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 32, 100_000)  # LOCAL_POSITION_NED, 10 Hz
+
+    def set_mode(self, custom_mode: int) -> None:
+        self.command(mavutil.mavlink.MAV_CMD_DO_SET_MODE, mavutil.mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                     custom_mode)
+
+    def arm_and_take_off(self, alt_m: float, timeout_s: float = 150.0) -> None:
+        """GUIDED, arm (retried until the pre-arm checks pass: GPS and EKF need 20-60 s after boot),
+        take off to alt_m and wait until it is within 0.5 m of it."""
+        t_end = time.monotonic() + timeout_s
+        while not self.armed:
+            assert time.monotonic() < t_end, f"could not arm in {timeout_s} s: {self.texts[-5:]}"
+            self.ask_position()
+            self.set_mode(4)  # GUIDED
+            self.command(mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+            wait_for(lambda: self.armed, 2.0)
+        self.command(mavutil.mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt_m)
+        assert wait_for(lambda: self.z_m is not None and self.z_m < -(alt_m - 0.5), max(5.0, t_end - time.monotonic())), \
+            f"no climb to {alt_m} m: z = {self.z_m}, {self.texts[-5:]}"
+
+    def land(self, timeout_s: float = 90.0) -> None:
+        self.set_mode(9)  # LAND: ArduCopter disarms by itself once down
+        assert wait_for(lambda: self.armed is False, timeout_s), f"not disarmed after landing: z = {self.z_m}"
+
+
+class Spoofer(Mav):
+    """A second vehicle on the network: HEARTBEATs of another system id, as its autopilot (component 1),
+    alternately armed and disarmed. ArduPilot forwards them to every link, the payload's too."""
+
+    def __init__(self, sysid: int = 7):
+        super().__init__(sysid=sysid, compid=1, heartbeat=False)
+        self.sent = 0
+
+    def beat(self, armed: bool) -> None:
+        self.send("heartbeat_send", mavutil.mavlink.MAV_TYPE_QUADROTOR, mavutil.mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                  (mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
+                  | mavutil.mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4, mavutil.mavlink.MAV_STATE_ACTIVE)
+        self.sent += 1

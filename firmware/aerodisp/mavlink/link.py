@@ -37,6 +37,7 @@ from aerodisp.timebase import now_ns
 
 RX_POLL_S = 0.05
 SYNC_STATE_REPORT_NS = 60_000_000_000
+REQUEST_QUIET_NS = 1_500_000_000  # longer than the 1 Hz HEARTBEAT period
 TIMER_STEP_S = 0.005
 _TIMED = ("ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT")
 
@@ -278,6 +279,10 @@ class AutopilotLink:
         if from_ap:
             quiet = self._peer_heard_ns is None or t_rx - self._peer_heard_ns > self.cfg.link_timeout_s * 1e9
             if t.last_addr == t.peer or quiet:
+                if t.peer is not None and t.last_addr != t.peer:
+                    # a restarted autopilot or router talks from a new port: what was asked of the
+                    # old address never arrived
+                    self.requester.forget()
                 t.accept_peer()
                 self._peer_heard_ns = t_rx
             else:
@@ -483,7 +488,13 @@ class AutopilotLink:
         self._mav.timesync_send(0, self.timesync.request(now_ns()))
 
     def _request_streams(self, t: int) -> None:
-        if self.autopilot_sysid is not None and self._state == "up":
+        # only while the autopilot talks: requests into a silence (a rebooting autopilot, before the
+        # link goes stale) would be a second round once it is back
+        # (on UDP: heard from the address the requests go to; a restarted autopilot's new port is
+        # taken only after link_timeout_s, see _choose_peer)
+        heard = self._peer_heard_ns if isinstance(self.transport, UdpTransport) else self._last_rx_ns
+        talking = heard is not None and t - heard < REQUEST_QUIET_NS
+        if self.autopilot_sysid is not None and self._state == "up" and talking:
             self.requester.tick(t, self.rates, self._mav, self.autopilot_sysid, self.autopilot_compid)
 
     def _watchdog(self, t: int) -> None:

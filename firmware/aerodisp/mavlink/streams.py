@@ -183,6 +183,12 @@ class RateMeter:
             out = {k: round(self._rate(d, now_ns), 2) for k, d in self._t.items()}
         return {k: v for k, v in out.items() if v > 0}
 
+    def heard_within(self, name: str, now_ns: int, span_ns: int) -> bool:
+        """Some `name` arrived in the last span_ns."""
+        with self._lock:
+            d = self._t.get(name)
+            return bool(d) and now_ns - d[-1] <= span_ns
+
     def clear(self) -> None:
         with self._lock:
             self._t.clear()
@@ -215,6 +221,9 @@ class _Want:
     sends: int = 0
 
 
+SLOW_STREAM_HZ = 2.0  # at or below: a 3 s rate window holds too few arrivals; delivered = heard lately
+
+
 class StreamRequester:
     """Asks for exactly the configured streams and keeps asking until they arrive near their rate.
 
@@ -224,6 +233,7 @@ class StreamRequester:
 
     RETRY_NS = 1_000_000_000
     GRACE_NS = 1_500_000_000
+    RETRY_MAX_NS = 8_000_000_000
     NO_ACK_ROUNDS = 3
 
     def __init__(self, streams_hz: dict[str, float]):
@@ -246,6 +256,11 @@ class StreamRequester:
                       for k, w in self._want.items()}
         self._rounds_without_ack = 0
 
+    def forget(self) -> None:
+        """Everything asked so far went nowhere (the autopilot moved to a new address): ask again."""
+        self._want = {k: _Want(v) for k, v in self.streams_hz.items()}
+        self._rounds_without_ack = 0
+
     def on_ack(self, command: int, result: int) -> None:
         if command != mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL:
             return
@@ -261,9 +276,13 @@ class StreamRequester:
         """Streams to (re)request now."""
         out = []
         for name, w in self._want.items():
-            if rates.rate_hz(name, now_ns) >= 0.7 * w.hz and w.sends:
+            if w.sends and (rates.rate_hz(name, now_ns) >= 0.7 * w.hz or
+                            (w.hz <= SLOW_STREAM_HZ and rates.heard_within(name, now_ns, int(2.5e9 / w.hz)))):
                 continue
-            if w.sends and now_ns - w.requested_ns < max(self.GRACE_NS, int(3e9 / w.hz)):
+            # retries back off (x2 per request, up to RETRY_MAX_NS): ArduPilot accepts LOCAL_POSITION_NED
+            # but sends none until its EKF has an origin, 10-30 s after boot
+            wait_ns = min(max(self.GRACE_NS, int(3e9 / w.hz)) << max(w.sends - 1, 0), self.RETRY_MAX_NS)
+            if w.sends and now_ns - w.requested_ns < wait_ns:
                 continue
             out.append(name)
         return out
