@@ -14,6 +14,8 @@ import sys
 import time
 from pathlib import Path
 
+from aerodisp.argtypes import POSITIVE_S
+
 PINNED = ("numpy", "opencv-python-headless", "scipy", "pymavlink", "mavsdk", "pyserial", "zstandard", "mcap",
           "depthai", "PyWavelets", "matplotlib", "isal", "numba", "orjson")
 
@@ -22,6 +24,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("doctor", help="check this machine: packages, camera, autopilot port, storage, config")
     p.add_argument("--config", default=None, help="payload config to check (default: the shipped one)")
     p.add_argument("--no-camera", action="store_true", help="skip the USB camera search")
+    p.add_argument("--probe-link", type=POSITIVE_S, metavar="S",
+                   help="listen to the autopilot link for S s: its system id, other vehicles, TIMESYNC round "
+                        "trips (a slow serial port shows in the minimum RTT); not while the payload runs")
     p.set_defaults(func=_doctor)
 
 
@@ -57,8 +62,11 @@ def _checks(args: argparse.Namespace):
     if "serial" in link or link.startswith("/dev/"):
         dev = next((part for part in link.split(":") if part.startswith("/dev/")), link)
         yield ("ok" if Path(dev).exists() else "FAIL"), "autopilot port", dev
+        yield _baud_check(link)
     else:
         yield "ok", "autopilot link", link
+    if args.probe_link:
+        yield from _probe_link(cfg.mavlink, args.probe_link)
     if args.no_camera:
         return
     os.environ.setdefault("DEPTHAI_LEVEL", "error")
@@ -69,6 +77,59 @@ def _checks(args: argparse.Namespace):
         yield "ok", "OAK camera", ", ".join(d.getDeviceId() for d in devices)
     else:
         yield ("warn" if cfg.rig.kind != "oak" else "FAIL"), "OAK camera", "none found on USB"
+
+
+SLOW_BAUD = 460_800  # below: a TIMESYNC frame takes over 0.6 ms each way; ArduPilot's ports go to 921600
+
+
+def _baud_check(link: str) -> tuple[str, str, str]:
+    from aerodisp.mavlink.transport import parse_endpoint
+
+    baud = parse_endpoint(link).baud
+    if baud and baud < SLOW_BAUD:
+        return ("warn", "autopilot baud", f"{baud}: slow for time sync (a TIMESYNC frame takes "
+                f"{300e3 / baud:.1f} ms each way); set 921600 here and SERIALn_BAUD = 921 on the autopilot's port")
+    return "ok", "autopilot baud", str(baud or "default")
+
+
+def _probe_link(mc, seconds: float):
+    """What the link says in `seconds`: the autopilot chosen, other vehicles, the time sync and its
+    minimum round trip (the slow-serial warning names SERIALn_BAUD)."""
+    from aerodisp.mavlink.link import AutopilotLink, slow_link_text
+    from aerodisp.mavlink.transport import PortInUse, TransportError
+
+    link = AutopilotLink(mc)
+    try:
+        link.transport.open()
+    except PortInUse as e:
+        yield "warn", "autopilot link", f"{e} (the payload running? its status line shows the link)"
+        return
+    except TransportError as e:
+        yield "FAIL", "autopilot link", str(e)
+        return
+    link.start()
+    try:
+        t_end = time.monotonic() + seconds
+        while time.monotonic() < t_end:
+            time.sleep(0.1)
+        st, sync = link.status(), link.timesync.status()
+        state = link.sync_state()
+    finally:
+        link.stop()
+    if st.autopilot_sysid is None:
+        yield "FAIL", "autopilot", f"no autopilot HEARTBEAT on {mc.autopilot} in {seconds:.0f} s"
+        return
+    others = f"; other vehicles seen: {len(st.other_vehicles)} ({', '.join(map(str, sorted(st.other_vehicles)))})" \
+        if st.other_vehicles else ""
+    yield "ok", "autopilot", f"system {st.autopilot_sysid} on {mc.autopilot}{others}"
+    if not link.timesync.synced:
+        yield "warn", "time sync", f"no TIMESYNC answer in {seconds:.0f} s"
+    elif state == "slow_link":
+        yield "warn", "time sync", slow_link_text(sync.min_rtt_ns)
+    else:
+        rtt = "?" if sync.min_rtt_ns is None else f"{sync.min_rtt_ns / 1e3:.0f} us"
+        yield ("warn" if state == "disagree" else "ok"), "time sync", \
+            f"{state}: 1-sigma {(sync.uncertainty_ns or 0) / 1e3:.0f} us, minimum round trip {rtt}"
 
 
 def _kernels_check() -> tuple[str, str, str]:
