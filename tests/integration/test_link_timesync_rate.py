@@ -44,3 +44,16 @@ def test_timesync_fast_then_steady():
             (len(fast), len(fast_req), len(steady), len(steady_req))
         off = link.timesync.to_boot_ns(now_ns())
         assert off is not None and abs(off[0] - ap.boot_ns(now_ns())) < 2_000_000
+
+
+def test_steady_rate_is_not_stretched_by_the_fast_period():
+    """5 Hz while converging, then 2 Hz: a period that is not a multiple of the fast one (the requests
+    used to wait for the next fast tick: every 0.6 s, 1.67 Hz)."""
+    kw = {"timesync_hz": 5.0, "timesync_fast_s": 1.0, "timesync_steady_hz": 2.0}
+    with link_and_sim(link_kw=kw) as (link, ap, records, _):
+        assert wait_until(lambda: link.timesync.synced, 5.0)
+        t_sync = now_ns()
+        assert wait_until(lambda: now_ns() - t_sync > 8e9, 9.0)
+        steady_req = [t for t in _requests_ns(records) if t_sync + 2.5e9 <= t < t_sync + 8e9]
+        assert len(steady_req) >= 9, len(steady_req)
+        assert 0.48 <= _median_step_s(steady_req) <= 0.53, _median_step_s(steady_req)
