@@ -17,9 +17,14 @@ from aerodisp.mavlink.timesync import (
     BOOT_BEHIND,
     BOOT_OK,
     BOOT_REBOOT,
+    CONSISTENT_MIN_SAMPLES,
     JUMP_CONFIRMATIONS,
+    SLOW_LINK_MIN_RTT_NS,
+    SLOW_LINK_MIN_SAMPLES,
+    SPREAD_PRIOR_NS,
     TIMESYNC_TRUSTED_NS,
     TimeSync,
+    TimeSyncStatus,
 )
 
 T0_NS = 5_000_000_000_000  # host monotonic at the start: 5000 s
@@ -286,3 +291,154 @@ def test_utc_from_arrival_times_gives_way_to_time_synced_samples():
     for k in range(4, 8):  # then the time sync is up: a majority is not even needed
         u.add(true_d + (k % 2) * 1000, t + k * 10**9, precise=True)
         assert abs(u.value() - true_d) <= 1000, (k, u.value() - true_d)
+
+
+# ---------------------------------------------------------------- honest about itself (issue 12)
+def jittery_lag_ns(rng, t_ns: int) -> int:
+    """SITL-like: the clock lags its line by a wander (1.5 ms, 17 s period: a 60 s line cannot follow
+    it) plus 1.5 ms of independent jitter, +-3 ms in all."""
+    return int(1.5e6 * np.sin(2 * np.pi * (t_ns - T0_NS) / 17e9) + rng.uniform(-1.5e6, 1.5e6))
+
+
+def excursion_lag_ns(rng, t_ns: int) -> int:
+    """SITL's shape: on its baseline most of the time, 2-3.5 ms ahead of it at one instant in five."""
+    return -int(rng.uniform(2e6, 3.5e6)) if rng.uniform() < 0.2 else 0
+
+
+def model_trips(ts: TimeSync, clock: Clock, rng, t: int, n: int, lag=None, link_ns=(20e3, 200e3),
+                query_ns=(0.0, 200e6)) -> tuple[int, list]:
+    """n round trips at 5 Hz as in run_trips (0-2.5 ms main-loop wait, 0-1 ms reply jitter), the
+    clock lagging by lag(rng, t) at each stamp. After each reply the estimate is asked for a random
+    instant up to 200 ms on (where a frame would be tagged) and compared with the clock there (its
+    lag drawn afresh). Returns (t, [(record, error_ns, stated_sigma_ns)])."""
+    out = []
+    for _ in range(n):
+        ts1 = ts.request(t)
+        t_stamp = t + int(rng.uniform(*link_ns)) + int(rng.uniform(0, 2.5e6))
+        t_recv = t_stamp + int(rng.uniform(*link_ns)) + int(rng.uniform(0, 1e6))
+        rec = ts.on_reply(ts1, clock.boot(t_stamp) - (lag(rng, t_stamp) if lag else 0), t_recv)
+        q = t_recv + int(rng.uniform(*query_ns))
+        est, unc = ts.to_boot_ns(q)
+        out.append((rec, est - (clock.boot(q) - (lag(rng, q) if lag else 0)), unc))
+        t += 200_000_000
+    return t, out
+
+
+def test_jittery_clock_is_called_inconsistent_and_its_2_sigma_covers_95_percent():
+    """A clock wandering +-3 ms around its line (SITL's): the round trips disagree beyond their
+    RTTs, the estimator says so, and its stated sigma (a prediction at one instant) covers the true
+    error at 2 sigma in >= 95 % of 1800 instants over four 90 s runs, from the first reply on,
+    without being blown up (the jitter's own 95 % range is +-2.55 ms: 1.30 ms as a Gaussian)."""
+    errs, uncs = [], []
+    for seed in range(4):
+        rng = np.random.default_rng(200 + seed)
+        clock = Clock(drift_ppm=-200.0)  # SITL runs 150-320 ppm slow
+        ts = TimeSync()
+        _, out = model_trips(ts, clock, rng, T0_NS, 450, lag=jittery_lag_ns)
+        errs += [e for _, e, _ in out]
+        uncs += [u for _, _, u in out]
+        st = ts.status()
+        assert st.consistent is False and out[-1][0].consistent is False, st
+        assert 800_000 < st.spread_ns < 2_500_000 and out[-1][0].spread_ns == st.spread_ns, st
+        assert st.drift_ppm == pytest.approx(-200.0, abs=20.0), st
+        assert st.outliers == 0 and 300 <= st.samples <= 301, st  # +-3 ms is jitter, not garbage (60 s at 5 Hz)
+    errs, uncs = np.abs(errs), np.array(uncs)
+    covered = float(np.mean(errs <= 2 * uncs))
+    assert covered >= 0.95, covered
+    assert np.median(errs) < 1_300_000 and np.median(uncs) < 2_000_000, (np.median(errs), np.median(uncs))
+
+
+def test_crystal_is_called_consistent_and_stays_sharp():
+    rng = np.random.default_rng(11)
+    clock = Clock(drift_ppm=25.0)
+    ts = TimeSync()
+    assert ts.status() == TimeSyncStatus(synced=False, uncertainty_ns=None, spread_ns=None, consistent=None,
+                                         min_rtt_ns=None, samples=0, outliers=0, drift_ppm=0.0)
+    _, out = model_trips(ts, clock, rng, T0_NS, 300)
+    recs = [r for r, _, _ in out]
+    assert [r.consistent for r in recs[:CONSISTENT_MIN_SAMPLES - 1]] == [None] * (CONSISTENT_MIN_SAMPLES - 1)
+    assert all(r.consistent for r in recs[CONSISTENT_MIN_SAMPLES:]) and all(r.used for r in recs)
+    st = ts.status()
+    assert st.synced and st.consistent is True and st.outliers == 0 and 300 <= st.samples <= 301, st
+    assert st.spread_ns < 100_000 and st.uncertainty_ns < 200_000, st
+    assert st.min_rtt_ns == min(r.rtt_ns for r in recs) and not ts.slow_link
+    errs = np.abs([e for _, e, _ in out[50:]])  # from 10 s on
+    assert errs.max() < 300_000 and all(abs(e) <= 2 * u for _, e, u in out), errs.max()
+
+
+def test_outlier_replies_rejected_counted_and_estimate_unmoved():
+    """Four replies whose tc1 is 20 ms off (either way) but whose RTT is small: the tightest bounds
+    there are, and wrong. They are left out, counted, and the estimate is that of the same run
+    without them."""
+    runs = []
+    for inject in (False, True):
+        rng = np.random.default_rng(12)
+        clock = Clock(drift_ppm=-15.0)
+        ts = TimeSync()
+        t, recs = T0_NS, []
+        for k in range(4):
+            t, _ = model_trips(ts, clock, rng, t, 50)
+            if inject:
+                ts1 = ts.request(t - 100_000_000)
+                recs.append(ts.on_reply(ts1, clock.boot(t - 99_850_000) + (-1) ** k * 20_000_000, t - 99_700_000))
+        runs.append((ts, ts.to_boot_ns(t)))
+    (plain, est0), (ts, est1) = runs
+    assert [r.used for r in recs] == [False] * 4 and all(r.consistent for r in recs)
+    st = ts.status()
+    assert st.outliers == 4 and st.samples == 200 and st.consistent is True, st
+    assert abs(est1[0] - est0[0]) <= 1_000 and abs(est1[1] - est0[1]) <= 1_000, (est0, est1)
+    assert plain.status().outliers == 0
+
+
+def test_outlier_as_the_first_reply_does_not_capture_the_sync():
+    rng = np.random.default_rng(13)
+    clock = Clock(drift_ppm=30.0)
+    ts = TimeSync()
+    ts1 = ts.request(T0_NS - 200_000_000)
+    first = ts.on_reply(ts1, clock.boot(T0_NS - 199_800_000) + 20_000_000, T0_NS - 199_600_000)
+    assert first.used  # alone, it is all there is
+    t, _ = model_trips(ts, clock, rng, T0_NS, 50)
+    est, unc = ts.to_boot_ns(t)
+    assert abs(est - clock.boot(t)) < 100_000 and unc < 500_000, (est - clock.boot(t), unc)
+    assert ts.status().samples == 50  # the good ones took over; the first is left out
+
+
+@pytest.mark.parametrize("lag", [None, jittery_lag_ns, excursion_lag_ns], ids=["crystal", "jittery", "excursions"])
+def test_first_samples_after_a_reboot_state_a_conservative_sigma(lag):
+    """Right after a (re)sync a handful of round trips can agree by luck (SITL's did, and a 26 us
+    sigma met 0.7 ms errors): until enough quick ones exist the stated sigma is the prior's, and
+    covers the true error at 2 sigma; on a crystal it comes down once they do."""
+    covered, n = 0, 0
+    for seed in range(6):
+        rng = np.random.default_rng(300 + seed)
+        clock = Clock(drift_ppm=-200.0 if lag else 20.0)
+        ts = TimeSync()
+        t, _ = model_trips(ts, clock, rng, T0_NS, 100, lag=lag)
+        clock = Clock(drift_ppm=clock.k * 1e6 - 1e6, boot_mono_ns=t)  # rebooted: boot clock from 0 at t
+        ts1 = ts.request(t + 1_000_000)
+        assert ts.on_reply(ts1, clock.boot(t + 2_000_000), t + 3_000_000).reboot
+        t, out = model_trips(ts, clock, rng, t + 200_000_000, 60, lag=lag)
+        assert ts.reboots == 1
+        first = out[:15]
+        covered += sum(abs(e) <= 2 * u for _, e, u in first)
+        n += len(first)
+        assert min(u for _, _, u in first) >= SPREAD_PRIOR_NS, [u for _, _, u in first]
+        if lag is None:
+            assert ts.status().consistent and ts.uncertainty_ns < 500_000, ts.status()  # 12 s after it
+    assert covered == n, (covered, n)
+
+
+@pytest.mark.parametrize(("link_ns", "slow"), [((4.35e6, 4.45e6), True), ((0.2e6, 0.25e6), False)],
+                         ids=["57600-baud", "921600-baud"])
+def test_slow_link_flagged_from_its_minimum_rtt(link_ns, slow):
+    """A 57600 baud serial link: every frame takes ~4.4 ms each way, so no round trip is quicker
+    than ~9 ms; at 921600 the quickest are ~0.4 ms. Flagged only with SLOW_LINK_MIN_SAMPLES in
+    the window."""
+    rng = np.random.default_rng(14)
+    ts = TimeSync()
+    t, _ = model_trips(ts, Clock(drift_ppm=5.0), rng, T0_NS, SLOW_LINK_MIN_SAMPLES - 1, link_ns=link_ns)
+    assert not ts.slow_link
+    model_trips(ts, Clock(drift_ppm=5.0), rng, t, 1, link_ns=link_ns)
+    st = ts.status()
+    assert ts.slow_link is slow and (st.min_rtt_ns > SLOW_LINK_MIN_RTT_NS) is slow, st
+    assert (st.min_rtt_ns > 8_700_000) if slow else (st.min_rtt_ns < 1_000_000), st
