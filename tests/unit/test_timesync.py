@@ -305,6 +305,12 @@ def excursion_lag_ns(rng, t_ns: int) -> int:
     return -int(rng.uniform(2e6, 3.5e6)) if rng.uniform() < 0.2 else 0
 
 
+def glitch_lag_ns(rng, t_ns: int) -> int:
+    """On its line, but one instant in eight 2.5-3.5 ms off it, either way: heavy tails, which a
+    Gaussian fitted to the round trips covers at 2 sigma in only ~89 % of instants."""
+    return int(rng.choice((-1, 1)) * rng.uniform(2.5e6, 3.5e6)) if rng.uniform() < 0.12 else 0
+
+
 def model_trips(ts: TimeSync, clock: Clock, rng, t: int, n: int, lag=None, link_ns=(20e3, 200e3),
                 query_ns=(0.0, 200e6)) -> tuple[int, list]:
     """n round trips at 5 Hz as in run_trips (0-2.5 ms main-loop wait, 0-1 ms reply jitter), the
@@ -324,28 +330,31 @@ def model_trips(ts: TimeSync, clock: Clock, rng, t: int, n: int, lag=None, link_
     return t, out
 
 
-def test_jittery_clock_is_called_inconsistent_and_its_2_sigma_covers_95_percent():
-    """A clock wandering +-3 ms around its line (SITL's): the round trips disagree beyond their
-    RTTs, the estimator says so, and its stated sigma (a prediction at one instant) covers the true
-    error at 2 sigma in >= 95 % of 1800 instants over four 90 s runs, from the first reply on,
-    without being blown up (the jitter's own 95 % range is +-2.55 ms: 1.30 ms as a Gaussian)."""
+@pytest.mark.parametrize(("lag", "err_p50_ns"), [(jittery_lag_ns, 1_300_000), (glitch_lag_ns, 800_000)],
+                         ids=["wander", "glitches"])
+def test_jittery_clock_is_called_inconsistent_and_its_2_sigma_covers_95_percent(lag, err_p50_ns):
+    """A clock off its line by up to +-3 ms (SITL's wanders; or glitches): the round trips disagree
+    beyond their RTTs, the estimator says so, and its stated sigma (a prediction at one instant)
+    covers the true error at 2 sigma in >= 95 % of 1800 instants over four 90 s runs, from the first
+    reply on, without being blown up (the wander's own 95 % range is +-2.55 ms: 1.30 ms as a
+    Gaussian; the glitches' +-3.3 ms)."""
     errs, uncs = [], []
     for seed in range(4):
         rng = np.random.default_rng(200 + seed)
         clock = Clock(drift_ppm=-200.0)  # SITL runs 150-320 ppm slow
         ts = TimeSync()
-        _, out = model_trips(ts, clock, rng, T0_NS, 450, lag=jittery_lag_ns)
+        _, out = model_trips(ts, clock, rng, T0_NS, 450, lag=lag)
         errs += [e for _, e, _ in out]
         uncs += [u for _, _, u in out]
         st = ts.status()
         assert st.consistent is False and out[-1][0].consistent is False, st
-        assert 800_000 < st.spread_ns < 2_500_000 and out[-1][0].spread_ns == st.spread_ns, st
+        assert 500_000 < st.spread_ns < 2_500_000 and out[-1][0].spread_ns == st.spread_ns, st
         assert st.drift_ppm == pytest.approx(-200.0, abs=20.0), st
         assert st.outliers == 0 and 300 <= st.samples <= 301, st  # +-3 ms is jitter, not garbage (60 s at 5 Hz)
     errs, uncs = np.abs(errs), np.array(uncs)
     covered = float(np.mean(errs <= 2 * uncs))
     assert covered >= 0.95, covered
-    assert np.median(errs) < 1_300_000 and np.median(uncs) < 2_000_000, (np.median(errs), np.median(uncs))
+    assert np.median(errs) < err_p50_ns and np.median(uncs) < 2_000_000, (np.median(errs), np.median(uncs))
 
 
 def test_crystal_is_called_consistent_and_stays_sharp():

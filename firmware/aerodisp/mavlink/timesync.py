@@ -28,7 +28,7 @@ intervals. Every round trip of the last WINDOW_S takes part:
    - below SPREAD_MIN_SAMPLES of them (right after a sync or a reboot), at least SPREAD_PRIOR_NS,
      a conservative prior: after n samples that showed no excursion, the chance that the next
      instant does is still 1/(n+2) (Laplace's rule), under 5 % only from 19. At 5 Hz a crystal
-     with 0-2.5 ms reply waits has its 19 in ~6 s (its uncertainty then falls below 0.4 ms);
+     with 0-2.5 ms reply waits has its 19 in 6-8 s (its uncertainty then falls below 0.4 ms);
    - when they agree, the posterior sigma of a Gaussian jitter (the stamp uniform in its interval,
      a log-uniform prior from JITTER_PRIOR_MIN_NS to JITTER_PRIOR_MAX_NS): tens of us on a crystal;
    - when they disagree, at least the 95 % prediction bound of the jitter / 1.96, from the
@@ -46,10 +46,11 @@ at the centre, the slope anywhere in the range the bounds allow), otherwise the 
 with each round trip worth 1 / (spread^2 + rtt^2 / 12).
 
 Measured against a second SITL port at 2 Mbaud (the estimate at its quickest 10 % of round trips,
-against the combined 2 sigma with that port's own rtt / sqrt(12)): 97-99 % covered at 921600 baud,
-quiet or loaded, |error| median 0.56-1.5 ms. At 230400 baud and slower SITL back-dates tc1 as if
-the request had crossed a real UART (-1.1 ms at 230400 to -4.7 ms at 57600, the same in every round
-trip on that port): no single port can see that bias, and it is not covered.
+against the combined 2 sigma with that port's own rtt / sqrt(12)): 96.5-98.7 % covered at 921600
+baud in four recordings, quiet or loaded; |error| median 0.56-0.71 ms quiet, 1.5 ms loaded. At
+230400 baud and slower SITL back-dates tc1 as if the request had crossed a real UART (measured
+against the reference port: -1.8 ms at 230400, -2.3 ms at 115200, -4.7 ms at 57600, the same in
+every round trip on the port): no single port can see that bias, and it is not covered.
 
 `slow_link`: a TIMESYNC frame is 24 bytes in MAVLink 1 (6 + 16 + 2) and 28-30 in MAVLink 2 (10 +
 16-18 + 2; 41-43 signed), 10 bits a byte on a UART: 4.2-5.2 ms each way at 57600 baud, 2.1-2.6 ms at
@@ -85,7 +86,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.special import ndtr
+from scipy.special import ndtr, ndtri
 
 from aerodisp import messages
 from aerodisp.mavlink import plausible
@@ -104,12 +105,13 @@ JITTER_PRIOR_MIN_NS = 10_000.0  # the jitter's prior: log-uniform between these 
 JITTER_PRIOR_MAX_NS = 10_000_000.0
 OUTLIER_K = 5.0  # a round trip missing the line by more than this many spreads is an outlier...
 OUTLIER_MIN_NS = 5_000_000.0  # ... and by more than this at least
-QUICK_RTT_SLACK_NS = 2_000_000.0  # the jitter is measured on round trips this much slower than the quickest...
-QUICK_RTT_FACTOR = 2.0  # ... or this many times as slow, whichever is more
-QUICKEST_RTT_SLACK_NS = 500_000.0  # its excursions on those this much slower than the quickest
-SPREAD_COVER = 0.95
+QUICK_RTT_SLACK_NS = 2_000_000.0  # quick round trips: RTT within this of the quickest...
+QUICK_RTT_FACTOR = 2.0  # ... or within this factor of it (slow links), whichever is more
+QUICKEST_RTT_SLACK_NS = 500_000.0  # the quickest, for the excursion bound (at least SPREAD_MIN_SAMPLES)
+GAUSS_MAX_SAMPLES = 64  # the Gaussian fit of an agreeing clock's jitter uses at most this many quick ones
+SPREAD_COVER = 0.95  # the excursion bound covers this much of the jitter, stated as 1.96 sigma
 SPREAD_MIN_SAMPLES = 19  # quick round trips before the spread may fall below...
-SPREAD_PRIOR_NS = 2_000_000.0  # ... this
+SPREAD_PRIOR_NS = 2_000_000.0  # ... this, the conservative prior (SITL's jitter: 1.2-1.5 ms quiet)
 SLOW_LINK_MIN_RTT_NS = 3_000_000  # see the module docstring
 SLOW_LINK_MIN_SAMPLES = 10
 AHEAD_TOL_NS = 100_000_000  # a message's time_boot_ms this far past its arrival: impossible
@@ -123,6 +125,7 @@ BOOT_OK, BOOT_AHEAD, BOOT_BEHIND, BOOT_REBOOT, BOOT_NEW_CLOCK = "ok", "ahead", "
 # the jitter posterior's grid (us), ~19 % steps over the prior's range
 _S_GRID_US = np.geomspace(JITTER_PRIOR_MIN_NS / 1e3, JITTER_PRIOR_MAX_NS / 1e3, 41)
 _S2_GRID_US2 = _S_GRID_US ** 2
+_Z_COVER = float(ndtri(0.5 + SPREAD_COVER / 2))  # 1.96
 
 
 @dataclass(frozen=True, slots=True)
@@ -423,12 +426,13 @@ class TimeSync:
 
 def _robust_line(t: np.ndarray, y: np.ndarray, h: np.ndarray, a: float, b: float, s2: float,
                  rounds: int) -> tuple[float, float, float]:
-    """From a start (a, b, s2), `rounds` times: who is an inlier, the line through them, the
-    jitter around it."""
-    for _ in range(rounds):
+    """From a start (a, b, s2), `rounds` times: who is an inlier, the line through them (and, for
+    the next round, the jitter around it)."""
+    for k in range(rounds):
         inlier = _inliers(y - (a + b * t), h, s2)
         a, b = _deadzone_fit(t[inlier], y[inlier] - h[inlier], y[inlier] + h[inlier], a, b, s2)
-        s2 = _spread2(y[inlier] - (a + b * t[inlier]), h[inlier], False)
+        if k + 1 < rounds:
+            s2 = _spread2(y[inlier] - (a + b * t[inlier]), h[inlier], False)
     return a, b, s2
 
 
@@ -464,8 +468,11 @@ def _spread2(d_us: np.ndarray, h_us: np.ndarray, consistent: bool, surprise_us: 
     trips (a slow one's stamp may sit anywhere in it, and where depends on the clock's state)."""
     h_min = float(h_us.min())
     quick = h_us <= max(QUICK_RTT_FACTOR * h_min, h_min + QUICK_RTT_SLACK_NS / 2e3)
+    n_quick = int(np.count_nonzero(quick))
+    if n_quick > GAUSS_MAX_SAMPLES:  # the narrowest say the most; more only cost time
+        quick = np.argpartition(h_us, GAUSS_MAX_SAMPLES - 1)[:GAUSS_MAX_SAMPLES]
     s2 = float(_spread_posterior(d_us[quick], h_us[quick]) @ _S2_GRID_US2)
-    if np.count_nonzero(quick) < SPREAD_MIN_SAMPLES:
+    if n_quick < SPREAD_MIN_SAMPLES:
         return max(s2, (SPREAD_PRIOR_NS / 1e3) ** 2)
     if consistent:
         return s2
@@ -480,11 +487,11 @@ def _spread2(d_us: np.ndarray, h_us: np.ndarray, consistent: bool, surprise_us: 
 
 
 def _bound2(d_us: np.ndarray, h_us: np.ndarray, n: int) -> float:
-    """(The 95 % prediction bound of the jitter / 1.96)^2 from the n quickest round trips."""
+    """(The SPREAD_COVER prediction bound of the jitter / 1.96)^2 from the n quickest round trips."""
     quickest = np.argpartition(h_us, n - 1)[:n]
     e2 = np.maximum(0.0, d_us[quickest] ** 2 - h_us[quickest] ** 2 / 3.0)
     k = min(n, math.ceil(SPREAD_COVER * (n + 1)))
-    return float(np.partition(e2, k - 1)[k - 1]) / 1.96 ** 2
+    return float(np.partition(e2, k - 1)[k - 1]) / _Z_COVER ** 2
 
 
 def _spread_posterior(d_us: np.ndarray, h_us: np.ndarray) -> np.ndarray:
@@ -518,6 +525,8 @@ def _deadzone_fit(t: np.ndarray, lo: np.ndarray, hi: np.ndarray, a: float, b: fl
     cur, r = loss(a, b)
     for _ in range(iterations):
         act = r != 0.0
+        if not act.any():  # inside every interval: nothing to gain (the drift prior only breaks ties)
+            break
         ta = t[act]
         n_a, st, stt = float(np.count_nonzero(act)), float(ta.sum()), float(ta @ ta)
         ga = float(r.sum()) * inv_s2
