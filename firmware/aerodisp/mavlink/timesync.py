@@ -130,6 +130,8 @@ _Z_COVER = float(ndtri(0.5 + SPREAD_COVER / 2))  # 1.96
 
 @dataclass(frozen=True, slots=True)
 class TimeSyncStatus:
+    """What the time sync knows and how well (see the module docstring)."""
+
     synced: bool
     uncertainty_ns: int | None  # 1 sigma of the offset now (prediction error at one instant)
     spread_ns: int | None  # 1 sigma of the clock's jitter around its line (part of uncertainty_ns)
@@ -300,6 +302,7 @@ class TimeSync:
                     and self._min_rtt_ns > SLOW_LINK_MIN_RTT_NS)
 
     def status(self) -> TimeSyncStatus:
+        """The sync's state after the newest round trip (uncertainty at that round trip)."""
         with self._lock:
             have = self._have
             return TimeSyncStatus(
