@@ -605,27 +605,3 @@ def _envelope_fit(t_lo, y_lo, t_hi, y_hi, drift_max: float) -> tuple[float, floa
     b_lo = min(float(allowed.min()), b) if allowed.size else b
     b_hi = max(float(allowed.max()), b) if allowed.size else b
     return b, b_lo, b_hi, g_best
-
-
-# --- interim (replaced by the honest estimator of issue 12) ------------------------------------
-SLOW_LINK_MIN_RTT_NS = 3_000_000
-
-
-@dataclass(frozen=True, slots=True)
-class TimeSyncStatus:
-    synced: bool
-    uncertainty_ns: int | None
-    spread_ns: int | None = None
-    consistent: bool | None = None
-    min_rtt_ns: int | None = None
-    samples: int = 0
-    outliers: int = 0
-    drift_ppm: float = 0.0
-
-
-def _status(self) -> TimeSyncStatus:
-    return TimeSyncStatus(self.synced, self.uncertainty_ns, drift_ppm=self.drift_ppm)
-
-
-TimeSync.status = _status
-TimeSync.slow_link = property(lambda self: False)
