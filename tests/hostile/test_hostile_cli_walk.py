@@ -251,6 +251,8 @@ def walk(leaf: str, parser, places: dict, table: dict, restricted: bool, quick: 
 def checklist_problem(r) -> str | None:
     if r.returncode in (None, 0) or "Traceback" in r.stdout + r.stderr:
         return r.problem() or f"exit {r.returncode}"
+    if r.returncode == 2 and not r.stdout.strip() and r.problem() is None:
+        return None  # a usage error (an argument's value): one line naming it, before any check runs
     fails = [ln for ln in r.stdout.splitlines() if ln.startswith("FAIL")]
     return None if fails and not r.stderr.strip() else f"no FAIL line, or stderr: {r.stderr.strip()[-200:]!r}"
 

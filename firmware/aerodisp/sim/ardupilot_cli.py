@@ -51,8 +51,12 @@ def run(args) -> int:
                         params={**port_params(1), **port_params(2)})
     try:
         sitl = Sitl(params)
+        workdir.mkdir(parents=True, exist_ok=True)
     except SitlError as e:
         print(f"aerodisp sim ardupilot: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        print(f"aerodisp sim ardupilot: --workdir {e.filename or workdir}: {e.strerror}", file=sys.stderr)
         return 2
     payload_cmd = [sys.executable, "-m", "aerodisp", "run", "--rig", "sim", "--no-sim-autopilot",
                    "--autopilot", f"udpin:127.0.0.1:{args.payload_port}", "--log-dir", args.log_dir]
