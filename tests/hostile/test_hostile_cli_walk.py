@@ -66,6 +66,8 @@ ROLES = {
     ("ground", "connect"): "connection", ("ground", "web"): "hostport", ("ground", "system"): "sysid",
     ("logs serve", "allow_host"): "host-name", ("ground", "web_name"): "host-name",
     ("doctor", "config"): "in-file",
+    ("sim ardupilot", "workdir"): "out-dir", ("sim ardupilot", "log_dir"): "out-dir",
+    ("sim ardupilot", "sitl_dir"): "in-dir",
     ("bench", "only"): "bench-name", ("bench", "out"): "out-file",
 }
 
@@ -120,8 +122,11 @@ BASES = {
     "ground": {"connect": "udpin:127.0.0.1:{port}", "duration": "1"},
     "doctor": {"no_camera": True},
     "bench": {"only": "sim", "out": "{tmp}/b-{n}.json"},
+    # every argument is checked before SITL is looked for; {dir} holds no SITL, so the base stops there
+    "sim ardupilot": {"with_payload": True, "duration": "1", "sitl_dir": "{dir}", "workdir": "{tmp}/sitl-{n}",
+                      "log_dir": "{tmp}/sl-{n}"},
 }
-BASE_RUNS = {"logs serve", "logs pull", "bench"}  # serve runs until stopped; pull has no server to pull from; bench would run benchmarks
+BASE_RUNS = {"logs serve", "logs pull", "bench", "sim ardupilot"}  # serve runs until stopped; pull has no server to pull from; bench would run benchmarks; sim ardupilot has no SITL at {dir}
 CHECKLIST = {"doctor"}  # reports a bad config as a FAIL line on stdout, exit 1
 TIMEOUT_S = 30.0  # a command that accepted a bad value and runs on (a server) is stopped here
 

@@ -31,7 +31,10 @@ BAUD_921600 = 921  # SERIALn_BAUD is in kbaud (ArduPilot's own table: 57 = 57600
 def sitl_binary(sitl_dir: Path = SITL_DIR) -> Path | None:
     """The ArduCopter SITL binary, or None when it is not there."""
     exe = sitl_dir / "arducopter"
-    return exe if exe.is_file() and os.access(exe, os.X_OK) else None
+    try:
+        return exe if exe.is_file() and os.access(exe, os.X_OK) else None
+    except OSError:  # a folder we may not look into
+        return None
 
 
 def port_params(serial: int, baud_k: int = BAUD_921600) -> dict[str, float]:

@@ -40,6 +40,18 @@ def register(sim_sub) -> None:
     p.set_defaults(func=run)
 
 
+def _unusable(workdir: Path, log_dir: Path | None) -> str | None:
+    """Why SITL's working directory or the payload's log directory cannot be used (None: they can)."""
+    from aerodisp.supervisor.payload import probe_log_dir
+
+    try:
+        workdir.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        return f"--workdir {e.filename or workdir}: {e.strerror}"
+    why = probe_log_dir(log_dir) if log_dir is not None else None
+    return None if why is None else f"--log-dir {log_dir}: cannot write there: {why}"
+
+
 def run(args) -> int:
     from aerodisp.sim.ardupilot import SITL_DIR, Sitl, SitlError, SitlParams, port_params
 
@@ -49,14 +61,14 @@ def run(args) -> int:
                         serials={0: "tcp:0", 1: f"udpclient:127.0.0.1:{args.payload_port}",
                                  2: f"udpclient:127.0.0.1:{args.gcs_port}"},
                         params={**port_params(1), **port_params(2)})
-    try:
-        sitl = Sitl(params)
-        workdir.mkdir(parents=True, exist_ok=True)
-    except SitlError as e:
-        print(f"aerodisp sim ardupilot: {e}", file=sys.stderr)
-        return 2
-    except OSError as e:
-        print(f"aerodisp sim ardupilot: --workdir {e.filename or workdir}: {e.strerror}", file=sys.stderr)
+    why = _unusable(workdir, Path(args.log_dir) if args.with_payload else None)
+    if why is None:
+        try:
+            sitl = Sitl(params)
+        except SitlError as e:
+            why = str(e)
+    if why is not None:
+        print(f"aerodisp sim ardupilot: {why}", file=sys.stderr)
         return 2
     payload_cmd = [sys.executable, "-m", "aerodisp", "run", "--rig", "sim", "--no-sim-autopilot",
                    "--autopilot", f"udpin:127.0.0.1:{args.payload_port}", "--log-dir", args.log_dir]
