@@ -48,3 +48,36 @@ def test_link_meets_arducopter(tmp_path):
     assert link.parser.bad_crc == 0 and link.parser.unknown == 0 and link.parser.bad_prefix <= 5
     assert st.dispatch_errors == 0 and st.handler_errors == 0
     assert st.other_vehicles == {} and st.reboots == 0
+
+
+def test_sitl_dies_with_the_process_that_started_it(tmp_path):
+    """A SIGKILL of whoever started SITL (`aerodisp sim ardupilot`, a test run out of time) leaves no
+    SITL behind using a core for the rest of the suite."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    need = make_sitl(tmp_path, {1: "udpclient:127.0.0.1:9"})  # skips without the binary; the instance number
+    script = ("import sys, time; from pathlib import Path; from aerodisp.sim.ardupilot import Sitl, SitlParams; "
+              f"s = Sitl(SitlParams(workdir=Path({str(tmp_path)!r}), serials={{1: 'udpclient:127.0.0.1:9'}}, "
+              f"instance={need.p.instance})).start(); print(s.proc.pid, flush=True); time.sleep(120)")
+    parent = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    try:
+        child = int(parent.stdout.readline())
+        assert wait_for(lambda: _alive(child), 5)
+        os.kill(parent.pid, signal.SIGKILL)
+        parent.wait(5)
+        assert wait_for(lambda: not _alive(child), 10), f"SITL {child} outlived its parent"
+    finally:
+        if parent.poll() is None:
+            parent.kill()
+
+
+def _alive(pid: int) -> bool:
+    """Running (a zombie waiting for init to reap it counts as gone)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False

@@ -9,7 +9,8 @@ into a .parm file loaded after ArduPilot's copter defaults; the one that matters
 its port's SERIALn_BAUD: SITL back-dates TIMESYNC replies as if they had crossed a UART at that
 baud (a steady ~4 ms bias at 57600), so the payload's port runs at 921600 (`PAYLOAD_PORT_PARAMS`).
 
-The instance number (`-I N`) shifts the ports SITL itself binds (5501 + 10 N for RC input,
+SITL dies with the process that started it (PR_SET_PDEATHSIG): a killed `aerodisp sim ardupilot` or
+test leaves no SITL running. The instance number (`-I N`) shifts the ports SITL itself binds (5501 + 10 N for RC input,
 5760 + 10 N for a `tcp:0` serial): two SITL running at once need two instance numbers.
 """
 
@@ -22,6 +23,8 @@ import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+
+from aerodisp.supervisor.orphan import die_with_parent
 
 SITL_DIR = Path(__file__).resolve().parents[3].parent / "shared" / "tools" / "sitl"
 HOME_CANBERRA = "-35.363261,149.165230,584,353"  # ArduPilot's autotest field (lat, lon, alt m, yaw deg)
@@ -90,8 +93,11 @@ class Sitl:
             (self.p.workdir / "aerodisp.parm").write_text("\n".join(lines) + "\n")
         log = open(self.log_path, "ab")  # noqa: SIM115 - the child holds it; closed below
         try:
+            # its own session (a Ctrl-C meant for us does not reach it half-way), and killed by the
+            # kernel if we die without stopping it (a SIGKILL of `aerodisp sim ardupilot` or a test)
             self.proc = subprocess.Popen(self.command(), cwd=self.p.workdir, stdin=subprocess.DEVNULL,
-                                         stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+                                         stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
+                                         preexec_fn=die_with_parent())
         finally:
             log.close()
         self.starts += 1
