@@ -49,3 +49,25 @@ def prune_oldest(log_dir: Path, need_free_bytes: int, keep: str | None) -> list[
         shutil.rmtree(seg, ignore_errors=True)
         deleted.append(seg.name)
     return deleted
+
+
+def probe_log_dir(log_dir: Path) -> str | None:
+    """Why segments cannot be written under log_dir (None: they can). Creates the folder, then creates,
+    fsyncs and removes a file in it: what the recorder does first, asked before anything starts, so a
+    read-only card or a path that is a file stops the run at start instead of "recording refused"."""
+    probe = log_dir / f".aerodisp-probe-{os.getpid()}"
+    try:
+        log_dir.mkdir(parents=True, exist_ok=True)
+        fd = os.open(probe, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        probe.unlink()
+    except FileExistsError as e:
+        if Path(e.filename or log_dir).is_dir():
+            return f"{e.filename}: left over from another run, remove it"
+        return f"{e.filename}: not a directory"
+    except OSError as e:
+        return f"{e.filename or log_dir}: {e.strerror}"
+    return None

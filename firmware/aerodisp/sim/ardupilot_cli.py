@@ -42,7 +42,7 @@ def register(sim_sub) -> None:
 
 def _unusable(workdir: Path, log_dir: Path | None) -> str | None:
     """Why SITL's working directory or the payload's log directory cannot be used (None: they can)."""
-    from aerodisp.supervisor.payload import probe_log_dir
+    from aerodisp.logbook.storage import probe_log_dir
 
     try:
         workdir.mkdir(parents=True, exist_ok=True)

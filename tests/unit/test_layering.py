@@ -1,0 +1,84 @@
+"""The README's layering rules, checked on the import graph read from the source (tests/layering.py).
+
+A ratchet: every break of a rule that exists today is listed in KNOWN_BREAKS with the reason it
+is still there (the house issue, #13, removes them); a new break fails, and so does a listed one
+that no longer exists (take it off the list). The last test shows the check catches a forbidden
+import added to a module."""
+
+from __future__ import annotations
+
+from layering import Rule, graph, imports_in
+
+AIRBORNE = ("aerodisp.supervisor*", "aerodisp.capture*", "aerodisp.logbook.recorder", "aerodisp.mavlink.link",
+            "aerodisp.mavlink.camera", "aerodisp.mavlink.downlink", "aerodisp.mavlink.tagging",
+            "aerodisp.mavlink.timesync", "aerodisp.measure*", "aerodisp.sim*")
+RULES = (
+    Rule("leaves import nothing of ours", "aerodisp.messages", ("aerodisp*",)),
+    Rule("leaves import nothing of ours", "aerodisp.timebase", ("aerodisp*",)),
+    Rule("the config imports only leaves", "aerodisp.config", ("aerodisp*",),
+         ("aerodisp.messages", "aerodisp.timebase")),
+    Rule("the measurement core imports no I/O, processes or MAVLink", "aerodisp.measure*",
+         ("aerodisp.capture*", "aerodisp.logbook*", "aerodisp.mavlink*", "aerodisp.ground*",
+          "aerodisp.supervisor*", "aerodisp.sim*", "aerodisp.analysis*", "aerodisp.cli", "aerodisp.httpguard")),
+    Rule("capture backends never import each other", "aerodisp.capture.*", ("aerodisp.capture.*",),
+         ("aerodisp.capture.base",)),
+    Rule("the ground never imports the airborne services", "aerodisp.ground*", AIRBORNE),
+    Rule("analysis (post-processing) never imports the airborne services", "aerodisp.analysis*", AIRBORNE),
+    Rule("only the CLI and the supervisor itself import the supervisor", "aerodisp.*", ("aerodisp.supervisor*",),
+         ()),
+)
+
+KNOWN_BREAKS = {
+    # issue 13 (the house): the shared contracts still live inside one room each
+    ("aerodisp.config", "aerodisp.mavlink.transport"): "config validates connection strings with the transport's parser",
+    ("aerodisp.measure.cli", "aerodisp.capture.base"): "measure/cli.py is an I/O command inside the core "
+                                                      "(and Frame lives in capture/base.py, not in a leaf)",
+    ("aerodisp.measure.cli", "aerodisp.capture.folder"): "measure/cli.py is an I/O command inside the core",
+    # orphan.py is a process helper, not supervisor logic: it moves to a leaf with the house issue
+    ("aerodisp.sim.autopilot_cli", "aerodisp.supervisor.orphan"): "the PR_SET_PDEATHSIG helper lives in supervisor/",
+    ("aerodisp.sim.ardupilot", "aerodisp.supervisor.orphan"): "the PR_SET_PDEATHSIG helper lives in supervisor/",
+    ("aerodisp.doctor", "aerodisp.supervisor.cli"): "doctor reads the default config path from supervisor/cli.py",
+}
+
+
+def breaks(g) -> dict[tuple[str, str], str]:
+    out = {}
+    for rule in RULES:
+        for mod, dep in rule.broken_by(g):
+            if rule.name.startswith("only the CLI") and (mod == "aerodisp.cli" or mod.startswith("aerodisp.supervisor")):
+                continue
+            out.setdefault((mod, dep), rule.name)
+    return out
+
+
+def test_no_new_layering_breaks():
+    found = breaks(graph())
+    new = {k: v for k, v in found.items() if k not in KNOWN_BREAKS}
+    assert not new, "imports that break the layering rules:\n" + "\n".join(
+        f"  {a} imports {b}: {why}" for (a, b), why in sorted(new.items()))
+
+
+def test_known_breaks_still_exist():
+    """A break that was fixed comes off KNOWN_BREAKS: the list only shrinks."""
+    found = breaks(graph())
+    gone = sorted(k for k in KNOWN_BREAKS if k not in found)
+    assert not gone, f"fixed, take them off KNOWN_BREAKS: {gone}"
+
+
+def test_the_check_catches_an_added_forbidden_import():
+    g = graph()
+    assert ("aerodisp.measure.track", "aerodisp.mavlink.link") not in breaks(g)
+    added = imports_in("from aerodisp.mavlink.link import AutopilotLink\n", "aerodisp.measure.track")
+    g["aerodisp.measure.track"] = g["aerodisp.measure.track"] | {d for d in added if d in g}
+    assert breaks(g)[("aerodisp.measure.track", "aerodisp.mavlink.link")].startswith("the measurement core")
+    lazy = imports_in("def f():\n    from ..ground import web\n", "aerodisp.capture.oak")
+    assert "aerodisp.ground.web" in lazy  # relative and function-level imports count too
+    g["aerodisp.capture.oak"] = g["aerodisp.capture.oak"] | {"aerodisp.capture.sim"}
+    assert ("aerodisp.capture.oak", "aerodisp.capture.sim") in breaks(g)
+
+
+def test_the_graph_sees_real_imports():
+    g = graph()
+    assert "aerodisp.mavlink.timesync" in g["aerodisp.mavlink.link"]
+    assert "aerodisp.messages" in g["aerodisp.logbook.recorder"]
+    assert len(g) > 80
