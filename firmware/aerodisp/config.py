@@ -23,6 +23,9 @@ from typing import Any, TypeVar
 
 T = TypeVar("T")
 
+# The payload's shipped configuration (what `aerodisp run`, `doctor` and `sim autopilot` read by default).
+DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "services" / "aerodisp.toml"
+
 
 class ConfigError(ValueError):
     """A configuration mistake, already phrased as the one line the user sees."""
@@ -247,7 +250,7 @@ class MavlinkConfig:
     signing_key_file: str = ""
 
     def __post_init__(self):
-        from aerodisp.mavlink.transport import parse_endpoint
+        from aerodisp.endpoints import parse_endpoint
 
         try:
             parse_endpoint(self.autopilot)

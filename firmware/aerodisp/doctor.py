@@ -31,8 +31,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _checks(args: argparse.Namespace):
-    from aerodisp.config import ConfigError, load_payload_config
-    from aerodisp.supervisor.cli import DEFAULT_CONFIG
+    from aerodisp.config import DEFAULT_CONFIG, ConfigError, load_payload_config
 
     yield ("ok" if sys.version_info >= (3, 11) else "FAIL"), "python", sys.version.split()[0]
     for name in PINNED:
@@ -83,7 +82,7 @@ SLOW_BAUD = 460_800  # below: a TIMESYNC frame takes over 0.6 ms each way; ArduP
 
 
 def _baud_check(link: str) -> tuple[str, str, str]:
-    from aerodisp.mavlink.transport import parse_endpoint
+    from aerodisp.endpoints import parse_endpoint
 
     baud = parse_endpoint(link).baud
     if baud and baud < SLOW_BAUD:

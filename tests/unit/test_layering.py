@@ -15,8 +15,10 @@ AIRBORNE = ("aerodisp.supervisor*", "aerodisp.capture*", "aerodisp.logbook.recor
 RULES = (
     Rule("leaves import nothing of ours", "aerodisp.messages", ("aerodisp*",)),
     Rule("leaves import nothing of ours", "aerodisp.timebase", ("aerodisp*",)),
+    Rule("leaves import nothing of ours", "aerodisp.endpoints", ("aerodisp*",)),
+    Rule("leaves import nothing of ours", "aerodisp.orphan", ("aerodisp*",)),
     Rule("the config imports only leaves", "aerodisp.config", ("aerodisp*",),
-         ("aerodisp.messages", "aerodisp.timebase")),
+         ("aerodisp.messages", "aerodisp.timebase", "aerodisp.endpoints")),
     Rule("the measurement core imports no I/O, processes or MAVLink", "aerodisp.measure*",
          ("aerodisp.capture*", "aerodisp.logbook*", "aerodisp.mavlink*", "aerodisp.ground*",
           "aerodisp.supervisor*", "aerodisp.sim*", "aerodisp.analysis*", "aerodisp.cli", "aerodisp.httpguard")),
@@ -30,14 +32,9 @@ RULES = (
 
 KNOWN_BREAKS = {
     # issue 13 (the house): the shared contracts still live inside one room each
-    ("aerodisp.config", "aerodisp.mavlink.transport"): "config validates connection strings with the transport's parser",
     ("aerodisp.measure.cli", "aerodisp.capture.base"): "measure/cli.py is an I/O command inside the core "
                                                       "(and Frame lives in capture/base.py, not in a leaf)",
     ("aerodisp.measure.cli", "aerodisp.capture.folder"): "measure/cli.py is an I/O command inside the core",
-    # orphan.py is a process helper, not supervisor logic: it moves to a leaf with the house issue
-    ("aerodisp.sim.autopilot_cli", "aerodisp.supervisor.orphan"): "the PR_SET_PDEATHSIG helper lives in supervisor/",
-    ("aerodisp.sim.ardupilot", "aerodisp.supervisor.orphan"): "the PR_SET_PDEATHSIG helper lives in supervisor/",
-    ("aerodisp.doctor", "aerodisp.supervisor.cli"): "doctor reads the default config path from supervisor/cli.py",
 }
 
 

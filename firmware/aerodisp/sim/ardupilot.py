@@ -24,7 +24,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from aerodisp.supervisor.orphan import die_with_parent
+from aerodisp.orphan import die_with_parent
 
 SITL_DIR = Path(__file__).resolve().parents[3].parent / "shared" / "tools" / "sitl"
 HOME_CANBERRA = "-35.363261,149.165230,584,353"  # ArduPilot's autotest field (lat, lon, alt m, yaw deg)

@@ -15,12 +15,15 @@ import argparse
 import dataclasses
 import signal
 import sys
-from pathlib import Path
 
 from aerodisp.argtypes import POSITIVE_S, bounded_int, finite_float
-from aerodisp.config import ConfigError, PayloadConfig, SimAutopilotConfig, load_payload_config
-
-DEFAULT_CONFIG = Path(__file__).resolve().parents[3] / "services" / "aerodisp.toml"
+from aerodisp.config import (
+    DEFAULT_CONFIG,
+    ConfigError,
+    PayloadConfig,
+    SimAutopilotConfig,
+    load_payload_config,
+)
 
 
 def register(sim_sub) -> None:
@@ -92,7 +95,7 @@ def build_params(args):
 
 def run(args) -> int:
     if args.parent_pid is not None:
-        from aerodisp.supervisor.orphan import exit_with_parent
+        from aerodisp.orphan import exit_with_parent
 
         exit_with_parent(args.parent_pid)
     from aerodisp.mavlink.transport import TransportError

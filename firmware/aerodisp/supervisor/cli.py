@@ -4,11 +4,9 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-from pathlib import Path
 
 from aerodisp.argtypes import POSITIVE_S
-
-DEFAULT_CONFIG = Path(__file__).resolve().parents[3] / "services" / "aerodisp.toml"
+from aerodisp.config import DEFAULT_CONFIG
 
 
 def register(sub: argparse._SubParsersAction) -> None:
