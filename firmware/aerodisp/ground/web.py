@@ -48,6 +48,7 @@ from aerodisp.httpguard import (
     same_origin,
     secret_equal,
 )
+from aerodisp.mavlink import RESULT_NAMES
 from aerodisp.mavlink import mavlink2 as mav2
 from aerodisp.messages import Event, Summary, to_dict
 from aerodisp.timebase import NS_PER_S, now_ns
@@ -84,9 +85,6 @@ SECURITY_HEADERS = (("X-Content-Type-Options", "nosniff"), ("X-Frame-Options", "
                      "connect-src 'self'; img-src 'self'; base-uri 'none'; form-action 'self'; "
                      "frame-ancestors 'none'"))
 RECORD_COMMANDS = {"start": mav2.MAV_CMD_VIDEO_START_CAPTURE, "stop": mav2.MAV_CMD_VIDEO_STOP_CAPTURE}
-# Every MAV_RESULT this dialect knows, by code (IN_PROGRESS, COMMAND_INT_ONLY, ... as well).
-RESULT_NAMES = {getattr(mav2, n): n.removeprefix("MAV_RESULT_") for n in dir(mav2)
-                if n.startswith("MAV_RESULT_") and n != "MAV_RESULT_ENUM_END"}
 
 
 def parse_host_port(text: str) -> tuple[str, int]:

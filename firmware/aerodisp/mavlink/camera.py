@@ -34,6 +34,7 @@ from typing import Any
 from aerodisp import __version__
 from aerodisp.config import DEFAULT_GCS_SYSTEMS
 from aerodisp.logbook.control import HOLD_GROUND, RecordingControl, StorageStatus
+from aerodisp.mavlink import RESULT_NAMES
 from aerodisp.mavlink import mavlink2 as mav2
 from aerodisp.mavlink.rejects import RateLimit, RejectTally
 from aerodisp.mavlink.signing import carries_signature
@@ -47,14 +48,6 @@ STORAGE_POLL_NS = NS_PER_S // 2  # recorder state changes on its own (disk full)
 STORAGE_ID = 1  # the one storage: the log disk
 MAX_STATUS_HZ = 10.0
 DENIED_ACKS_PER_S, DENIED_ACKS_BURST = 2.0, 10  # ACKs for refused (unsigned) commands
-
-RESULT_NAMES = {
-    mav2.MAV_RESULT_ACCEPTED: "ACCEPTED",
-    mav2.MAV_RESULT_TEMPORARILY_REJECTED: "TEMPORARILY_REJECTED",
-    mav2.MAV_RESULT_DENIED: "DENIED",
-    mav2.MAV_RESULT_UNSUPPORTED: "UNSUPPORTED",
-    mav2.MAV_RESULT_FAILED: "FAILED",
-}
 
 # Commands the camera takes from a broadcast (target_component 0), as the camera protocol allows.
 _REQUESTS_BY_COMMAND = {
