@@ -27,17 +27,11 @@ from pathlib import Path
 
 import pytest
 
+from support.net import free_udp_port
+
 ROOT = Path(__file__).resolve().parents[2]
 DURATION_S = 12.0
 FPS = 60.0
-
-
-def _free_udp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 class _Ground(threading.Thread):
@@ -101,7 +95,7 @@ def _read_mcap(path: Path) -> tuple[Counter, list[dict]]:
 
 @pytest.mark.timeout(120)
 def test_run_sim_rig_end_to_end(tmp_path):
-    companion = _free_udp_port()
+    companion = free_udp_port()
     ground = _Ground()
     ground.start()
     cfg = tmp_path / "payload.toml"

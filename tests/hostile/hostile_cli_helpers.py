@@ -7,7 +7,6 @@ from __future__ import annotations
 import functools
 import os
 import signal
-import socket
 import subprocess
 import sys
 import uuid
@@ -151,14 +150,6 @@ def bound_udp() -> list[tuple[int, str]]:
         f = line.split()
         out.append((int(f[1].rsplit(":", 1)[1], 16), f[9]))
     return out
-
-
-def free_udp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 def sim_config(path: Path, *, companion_port: int | None = None, extra: str = "") -> Path:

@@ -20,15 +20,10 @@ from pathlib import Path
 from aerodisp.logbook.scan import scan
 from aerodisp.mavlink import mavlink2
 from aerodisp.mavlink.streams import MavParser
+from support.net import free_udp_port
 
 ROOT = Path(__file__).resolve().parents[2]
 MCAP_CLI = ROOT.parent / "shared" / "tools" / "mcap"
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class Ground(threading.Thread):

@@ -20,7 +20,6 @@ from hostile_cli_helpers import (
     MARK_VAR,
     bound_udp,
     cmdline,
-    free_udp_port,
     marked_pids,
     new_mark,
     restricted_prefix,
@@ -28,6 +27,8 @@ from hostile_cli_helpers import (
     sim_config,
     udp_ports_of,
 )
+
+from support.net import free_udp_port
 
 
 class Payload:

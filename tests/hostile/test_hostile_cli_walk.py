@@ -24,9 +24,10 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
-from hostile_cli_helpers import FAST_SCENARIO, free_udp_port, restricted_prefix, run_cli, sim_config
+from hostile_cli_helpers import FAST_SCENARIO, restricted_prefix, run_cli, sim_config
 
 from aerodisp.cli import build_parser
+from support.net import free_udp_port
 
 
 def leaves(parser: argparse.ArgumentParser, words: tuple[str, ...] = ()):

@@ -241,9 +241,10 @@ def test_the_ground_view_commands_a_signing_payload_only_with_the_key(tmp_path):
     """`aerodisp ground --web` in front of a payload that requires signed commands: without
     --signing-key-file its Start is DENIED (nothing recorded); with the payload's key file it is
     ACCEPTED and a segment is recorded."""
-    from hostile_mavlink_run import free_udp_port
     from hostile_web_helpers import Ground as GroundView
     from hostile_web_helpers import origin, page_token, request
+
+    from support.net import free_udp_port
 
     key = write_key(tmp_path / "signing.key", KEY_HEX)
     gcs_port = free_udp_port()

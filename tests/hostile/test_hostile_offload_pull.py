@@ -25,6 +25,7 @@ from offload_helpers import run_cli, snapshot
 from aerodisp.cli import main
 from aerodisp.httpguard import write_token_file
 from aerodisp.logbook.pull import MAX_FILE_BYTES
+from support.net import free_tcp_port
 
 GOOD_SEG = "0001_20250101T000000Z"
 OTHER_SEG = "0002_20250101T000000Z"
@@ -243,17 +244,11 @@ def test_a_listing_beyond_dest_free_space_is_refused_before_copying(hostile, tmp
 
 # ---- bad URLs and servers that are not `logs serve` ---------------------------------------------------
 
-def _closed_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.mark.parametrize("url,real", _cases(("notaurl", "CLOSED"), (
     "http://", "ftp://127.0.0.1/", "http://127.0.0.1:99999/", "http://127.0.0.1:port/", "http://[::1",
     "file:///etc/passwd", "http://127.0.0.1:1/?x=1", "http://no-such-host.invalid/")))
 def test_a_bad_or_unreachable_url_is_one_line(tmp_path, url, real):
-    url = url.replace("CLOSED", f"http://127.0.0.1:{_closed_port()}/")
+    url = url.replace("CLOSED", f"http://127.0.0.1:{free_tcp_port()}/")
     _pull_refused(tmp_path, url, None, "--timeout", "5", real=real)
 
 

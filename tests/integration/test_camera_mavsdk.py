@@ -9,7 +9,6 @@ simulated autopilot (GCS link <-> autopilot routing <-> companion link <-> Autop
 from __future__ import annotations
 
 import dataclasses
-import socket
 import threading
 import time
 from pathlib import Path
@@ -23,15 +22,10 @@ from aerodisp.mavlink import mavutil
 from aerodisp.mavlink.camera import CameraComponent, CameraInfo
 from aerodisp.messages import SessionInfo
 from mavsdk_helpers import mavsdk_ground, wait_for
+from support.net import free_udp_port
 
 pytestmark = pytest.mark.timeout(90)
 CAM_COMP = 100
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def make_recorder(log_dir: Path) -> Recorder:

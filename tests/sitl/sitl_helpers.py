@@ -13,7 +13,6 @@ import json
 import os
 import re
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -26,6 +25,7 @@ import pytest
 
 from aerodisp.mavlink import mavutil
 from aerodisp.sim.ardupilot import SITL_DIR, Sitl, SitlParams, sitl_binary, wait_for
+from support.net import free_udp_port
 
 ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_CONFIG = ROOT / "services" / "aerodisp.toml"
@@ -36,12 +36,6 @@ _instances = itertools.count(10 + 10 * int(re.sub(r"\D", "", _worker) or 0))
 def need_sitl() -> None:
     if sitl_binary() is None:
         pytest.skip(f"ArduCopter SITL not found at {SITL_DIR / 'arducopter'} (../shared/tools/sitl)")
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def make_sitl(workdir: Path, serials: dict[int, str], sysid: int = 1, params: dict | None = None) -> Sitl:

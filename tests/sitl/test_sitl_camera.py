@@ -7,10 +7,11 @@ autopilot's system, learnt from the link, and answers commands addressed to it.
 from __future__ import annotations
 
 import pytest
-from sitl_helpers import PayloadRun, config_file, free_udp_port, make_sitl, manifests, read_topics
+from sitl_helpers import PayloadRun, config_file, make_sitl, manifests, read_topics
 
 from aerodisp.sim.ardupilot import port_params
 from mavsdk_helpers import mavsdk_ground, wait_for
+from support.net import free_udp_port
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
 

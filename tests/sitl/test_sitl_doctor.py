@@ -7,9 +7,10 @@ import subprocess
 import sys
 
 import pytest
-from sitl_helpers import config_file, free_udp_port, make_sitl
+from sitl_helpers import config_file, make_sitl
 
 from aerodisp.sim.ardupilot import port_params
+from support.net import free_udp_port
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(180)]
 
