@@ -1,4 +1,5 @@
-"""The README's layering rules, checked on the import graph read from the source (tests/layering.py).
+"""The layering rules (RULES below; the README's "Layout" states the first: the measurement core
+imports no I/O), checked on the import graph read from the source (tests/layering.py).
 
 A ratchet: every break of a rule that exists today is listed in KNOWN_BREAKS with the reason it
 is still there (the house issue, #13, removes them); a new break fails, and so does a listed one

@@ -1,4 +1,4 @@
-"""logbook: crash-safe MCAP flight logs on local storage, and their offload (layout and figures: README "Logbook").
+"""logbook: crash-safe MCAP flight logs on local storage, and their offload (layout: docs/formats.md; figures: docs/performance.md).
 
 recorder   the service: Recorder (RecordingControl), queue, writer thread, segments, storage guard
 mcapfile   one MCAP file being written: channels, timed flush + fsync, CRC-32, sealing after errors

@@ -15,7 +15,7 @@ bytes, as three planes stacked top to bottom (B, then G, then R) in one "mono8" 
 high, so Foxglove shows them as three grey strips (the red targets bright in the bottom one). zstd-1
 compresses interleaved camera BGR (chroma at half resolution, from the ISP's YUV 4:2:0) at 120-250
 MB/s because it keeps finding short spurious matches, and the same pixels as planes at 2-3x that, for
-8-10 % more bytes (README, logbook "### Cost"). The channel's metadata says which layout it holds
+8-10 % more bytes (docs/performance.md, "Recorder cost"). The channel's metadata says which layout it holds
 (pixels = "bgr8_planar"); tiles() takes it and gives back HxWx3 BGR either way. Full RGB frames
 stay "bgr8" (OpenCV order, lossless), to be looked at in colour.
 

@@ -1,5 +1,5 @@
 """The live-summary frame on air: a `messages.Summary` packed into TUNNEL payloads of the private
-payload type 0xAE01, as scaled integers. The layout is documented in the README ("Downlink");
+payload type 0xAE01, as scaled integers. The layout is documented in docs/downlink.md;
 change both together and bump VERSION.
 
 All integers little-endian. Every part starts with the same 5-byte header, so a ground tool can

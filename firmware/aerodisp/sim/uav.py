@@ -1,7 +1,7 @@
 """The simulated UAV: hover drift and attitude wobble, one trajectory shared by the simulated
 camera (what it sees) and the simulated autopilot (what it reports).
 
-Frames (documented in README "Simulated rig"):
+Frames (documented in docs/simulator.md):
 - NED: the autopilot's local frame (north, east, down), metres, origin at home.
 - Board frame B: the reference board's frame, mm. The board lies flat at NED `board_origin_ned_m`
   with x_B = east, y_B = north, z_B = up (so z = x cross y, towards a camera above it).
