@@ -14,6 +14,7 @@ from mavsim_helpers import SentCounter, angle_deg, link_and_sim, wait_until
 
 from aerodisp import messages
 from aerodisp.mavlink import mavlink2 as m2
+from aerodisp.mavlink.timesync import SPREAD_PRIOR_NS
 from aerodisp.timebase import now_ns
 
 JITTER_MS = 1.0
@@ -92,7 +93,10 @@ def test_tags_at_frame_instants_match_truth(session):
         att.append(angle_deg(tag.q_wxyz, truth["q_wxyz"]))
         pos.append(float(np.linalg.norm(np.subtract(tag.pos_ned_m, truth["pos_ned_m"]))))
         boot.append(abs(tag.t_boot_ns - truth["t_boot_ns"]))
-        assert tag.sync_uncertainty_ns is not None and tag.sync_uncertainty_ns < 500_000
+        # ~14 s after the start: fewer than SPREAD_MIN_SECONDS of agreement, the stated sigma is
+        # still the prior's (honest, not sharp yet); it covers the true error
+        assert tag.sync_uncertainty_ns is not None and abs(tag.t_boot_ns - truth["t_boot_ns"]) < \
+            2 * tag.sync_uncertainty_ns <= 2.2 * SPREAD_PRIOR_NS
     assert max(att) < 0.05, max(att)
     assert max(pos) < 0.001, max(pos)  # 1 mm
     assert max(boot) < 500_000

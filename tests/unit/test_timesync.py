@@ -68,7 +68,12 @@ def test_offset_within_0p1ms_after_10s_and_beats_naive_midpoint():
     naive_err_ns = float(np.mean(naive))
     assert abs(err_ns) < 100_000, err_ns
     assert abs(naive_err_ns) > 3 * abs(err_ns)  # averaging every midpoint is biased by the reply wait
-    assert 0 < unc < 500_000
+    # 10 s of agreeing round trips are not yet evidence of a quiet clock (SPREAD_MIN_SECONDS): the
+    # stated sigma is still the prior's, honest about it; it comes down once 19 s have agreed
+    assert abs(err_ns) < unc <= 1.1 * SPREAD_PRIOR_NS, unc
+    t_end = run_trips(ts, clock, rng, t_end, 12.0)
+    est_boot, unc = ts.to_boot_ns(t_end)
+    assert abs(est_boot - clock.boot(t_end)) < 100_000 and 0 < unc < 500_000, (est_boot - clock.boot(t_end), unc)
 
 
 def test_drift_recovered_over_60s():
@@ -406,17 +411,18 @@ def test_outlier_as_the_first_reply_does_not_capture_the_sync():
     ts1 = ts.request(T0_NS - 200_000_000)
     first = ts.on_reply(ts1, clock.boot(T0_NS - 199_800_000) + 20_000_000, T0_NS - 199_600_000)
     assert first.used  # alone, it is all there is
-    t, _ = model_trips(ts, clock, rng, T0_NS, 50)
+    t, _ = model_trips(ts, clock, rng, T0_NS, 120)  # 24 s: past SPREAD_MIN_SECONDS of agreement
     est, unc = ts.to_boot_ns(t)
     assert abs(est - clock.boot(t)) < 100_000 and unc < 500_000, (est - clock.boot(t), unc)
-    assert ts.status().samples == 50  # the good ones took over; the first is left out
+    assert ts.status().samples == 120  # the good ones took over; the first is left out
 
 
 @pytest.mark.parametrize("lag", [None, jittery_lag_ns, excursion_lag_ns], ids=["crystal", "jittery", "excursions"])
 def test_first_samples_after_a_reboot_state_a_conservative_sigma(lag):
     """Right after a (re)sync a handful of round trips can agree by luck (SITL's did, and a 26 us
     sigma met 0.7 ms errors): until enough quick ones exist the stated sigma is the prior's, and
-    covers the true error at 2 sigma; on a crystal it comes down once they do."""
+    covers the true error at 2 sigma; on a crystal it comes down once they have agreed for
+    SPREAD_MIN_SECONDS."""
     covered, n = 0, 0
     for seed in range(6):
         rng = np.random.default_rng(300 + seed)
@@ -426,14 +432,14 @@ def test_first_samples_after_a_reboot_state_a_conservative_sigma(lag):
         clock = Clock(drift_ppm=clock.k * 1e6 - 1e6, boot_mono_ns=t)  # rebooted: boot clock from 0 at t
         ts1 = ts.request(t + 1_000_000)
         assert ts.on_reply(ts1, clock.boot(t + 2_000_000), t + 3_000_000).reboot
-        t, out = model_trips(ts, clock, rng, t + 200_000_000, 60, lag=lag)
+        t, out = model_trips(ts, clock, rng, t + 200_000_000, 120, lag=lag)
         assert ts.reboots == 1
         first = out[:15]
         covered += sum(abs(e) <= 2 * u for _, e, u in first)
         n += len(first)
         assert min(u for _, _, u in first) >= SPREAD_PRIOR_NS, [u for _, _, u in first]
         if lag is None:
-            assert ts.status().consistent and ts.uncertainty_ns < 500_000, ts.status()  # 12 s after it
+            assert ts.status().consistent and ts.uncertainty_ns < 500_000, ts.status()  # 24 s after it
     assert covered == n, (covered, n)
 
 

@@ -111,6 +111,7 @@ QUICKEST_RTT_SLACK_NS = 500_000.0  # the quickest, for the excursion bound (at l
 GAUSS_MAX_SAMPLES = 64  # the Gaussian fit of an agreeing clock's jitter uses at most this many quick ones
 SPREAD_COVER = 0.95  # the excursion bound covers this much of the jitter, stated as 1.96 sigma
 SPREAD_MIN_SAMPLES = 19  # quick round trips before the spread may fall below...
+SPREAD_MIN_SECONDS = 19  # ... and distinct seconds of agreeing round trips before it may fall below...
 SPREAD_PRIOR_NS = 2_000_000.0  # ... this, the conservative prior (SITL's jitter: 1.2-1.5 ms quiet)
 SLOW_LINK_MIN_RTT_NS = 3_000_000  # see the module docstring
 SLOW_LINK_MIN_SAMPLES = 10
@@ -404,6 +405,10 @@ class TimeSync:
             b = b_env
             a = (float(np.max(lo - b * ti)) + float(np.min(hi - b * ti))) / 2.0
             s2 = _spread2(y[inlier] - (a + b * ti), hi_, True)
+            if np.unique(bins).size < SPREAD_MIN_SECONDS:
+                # agreeing for a few seconds says little: a clock's jitter comes in episodes seconds
+                # long (SITL: none for 10-15 s, then 0.4-0.5 ms), so the evidence counts in seconds
+                s2 = max(s2, (SPREAD_PRIOR_NS / 1e3) ** 2)
             t_c = float(ti.mean())
             # the true line lies inside the band: about uniform over its width at the centre; its
             # slope anywhere in [b_lo, b_hi], the slopes the bounds allow
