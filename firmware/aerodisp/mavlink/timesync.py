@@ -27,8 +27,10 @@ intervals. Every round trip of the last WINDOW_S takes part:
    of the quickest), whose narrow intervals show the jitter itself:
    - below SPREAD_MIN_SAMPLES of them (right after a sync or a reboot), at least SPREAD_PRIOR_NS,
      a conservative prior: after n samples that showed no excursion, the chance that the next
-     instant does is still 1/(n+2) (Laplace's rule), under 5 % only from 19. At 5 Hz a crystal
-     with 0-2.5 ms reply waits has its 19 in 6-8 s (its uncertainty then falls below 0.4 ms);
+     instant does is still 1/(n+2) (Laplace's rule), under 5 % only from 19. A clock's jitter comes
+     in episodes seconds long (SITL's: none for 10-15 s, then 0.4-0.5 ms), so samples of one second
+     are not independent: agreeing round trips also need SPREAD_MIN_SECONDS distinct seconds. A
+     crystal's uncertainty falls below 0.5 ms after about 19 s;
    - when they agree, the posterior sigma of a Gaussian jitter (the stamp uniform in its interval,
      a log-uniform prior from JITTER_PRIOR_MIN_NS to JITTER_PRIOR_MAX_NS): tens of us on a crystal;
    - when they disagree, at least the 95 % prediction bound of the jitter / 1.96, from the
