@@ -96,7 +96,6 @@ class AutopilotLink:
         self.rejects = RejectTally("rejected from the autopilot link")
         self.timesync = TimeSync(on_reject=self._reject)
         self._synced_since_ns: int | None = None
-        self._next_timesync_ns = 0
         self._peer_heard_ns: int | None = None  # udpin: the autopilot last spoke from transport.peer
         self.tagger = Tagger(cfg.stale_after_s, on_reject=self._reject)
         self.rates = RateMeter()
@@ -428,16 +427,19 @@ class AutopilotLink:
     def _timer_loop(self) -> None:
         ts_period = int(1e9 / self.cfg.timesync_hz)
         t = now_ns()
-        # [job, period_ns, next_ns]: own jobs first, then the registered tickers
-        self._next_timesync_ns = t + ts_period // 2
-        jobs = [[self._send_heartbeat, 1_000_000_000, t], [self._send_timesync, 10_000_000, t],
+        # [job, period_ns (or a function of t giving it), next_ns]: own jobs first, then the registered
+        # tickers. Each runs on its own grid (next = last due + period), so a late tick does not
+        # stretch a period; TIMESYNC's period changes from fast to steady on that grid.
+        jobs = [[self._send_heartbeat, 1_000_000_000, t], [self._send_timesync, self._timesync_period_ns,
+                                                            t + ts_period // 2],
                 [self._request_streams, 250_000_000, t], [self._watchdog, 100_000_000, t]]
         while not self._stop.is_set():
             t = now_ns()
             for job in jobs + self._tickers:
                 if t < job[2]:
                     continue
-                job[2] = max(job[2] + job[1], t)
+                period = job[1](t) if callable(job[1]) else job[1]
+                job[2] = max(job[2] + period, t)
                 try:
                     job[0](t)
                 except Exception:  # noqa: BLE001 - the timer must outlive any one job
@@ -469,23 +471,19 @@ class AutopilotLink:
                                  0, 0, mavlink2.MAV_STATE_ACTIVE)
 
     def _send_timesync(self, t: int) -> None:
+        if self.autopilot_sysid is not None:
+            self._mav.timesync_send(0, self.timesync.request(now_ns()))
+
+    def _timesync_period_ns(self, t: int) -> int:
         """TIMESYNC at timesync_hz until the estimate has held for timesync_fast_s, then at
         timesync_steady_hz: ArduPilot forwards these requests to the ground link too, where every
         byte is radio bandwidth (about 28 B per request)."""
-        if self.autopilot_sysid is None:
-            return
         if not self.timesync.synced:
             self._synced_since_ns = None
         elif self._synced_since_ns is None:
             self._synced_since_ns = t
         steady = self._synced_since_ns is not None and t - self._synced_since_ns > self.cfg.timesync_fast_s * 1e9
-        period = int(1e9 / (self.cfg.timesync_steady_hz if steady else self.cfg.timesync_hz))
-        if t < self._next_timesync_ns:
-            return
-        # on a grid (next = last due + period), so a late timer tick does not stretch the period
-        nxt = self._next_timesync_ns + period
-        self._next_timesync_ns = nxt if nxt > t else t + period
-        self._mav.timesync_send(0, self.timesync.request(now_ns()))
+        return int(1e9 / (self.cfg.timesync_steady_hz if steady else self.cfg.timesync_hz))
 
     def _request_streams(self, t: int) -> None:
         # only while the autopilot talks: requests into a silence (a rebooting autopilot, before the
