@@ -20,10 +20,11 @@ from pathlib import Path
 from aerodisp.logbook.scan import scan
 from aerodisp.mavlink import mavlink2
 from aerodisp.mavlink.streams import MavParser
+from aerodisp.peertools import tools_dir
 from support.net import free_udp_port
 
 ROOT = Path(__file__).resolve().parents[2]
-MCAP_CLI = ROOT.parent / "shared" / "tools" / "mcap"
+MCAP_CLI = tools_dir() / "mcap"
 
 
 class Ground(threading.Thread):

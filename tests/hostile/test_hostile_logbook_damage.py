@@ -26,9 +26,10 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 from aerodisp.config import LogbookConfig
 from aerodisp.logbook.recorder import Recorder
 from aerodisp.logbook.synth import Workload, feed_fast, session
+from aerodisp.peertools import tools_dir
 
 ROOT = Path(__file__).resolve().parents[2]
-MCAP_CLI = ROOT.parent / "shared" / "tools" / "mcap"
+MCAP_CLI = tools_dir() / "mcap"
 N_FRAMES = 600
 N_STRAY = 120
 CHUNK = 65_536

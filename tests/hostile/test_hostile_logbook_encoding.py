@@ -24,9 +24,10 @@ from aerodisp.config import LogbookConfig
 from aerodisp.logbook import recorder as recorder_mod
 from aerodisp.logbook.recorder import Recorder
 from aerodisp.logbook.synth import Workload, feed, feed_fast, session
+from aerodisp.peertools import tools_dir
 
 ROOT = Path(__file__).resolve().parents[2]
-MCAP_CLI = ROOT.parent / "shared" / "tools" / "mcap"
+MCAP_CLI = tools_dir() / "mcap"
 N = 1200  # 20 s at 60 Hz
 FORGED_UTC = range(300, 1200)  # the last 15 s
 WITH_OBJECT = range(600, 660)

@@ -25,8 +25,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from aerodisp.orphan import die_with_parent
+from aerodisp.peertools import tools_dir
 
-SITL_DIR = Path(__file__).resolve().parents[3].parent / "shared" / "tools" / "sitl"
+SITL_DIR = tools_dir() / "sitl"
 HOME_CANBERRA = "-35.363261,149.165230,584,353"  # ArduPilot's autotest field (lat, lon, alt m, yaw deg)
 BAUD_921600 = 921  # SERIALn_BAUD is in kbaud (ArduPilot's own table: 57 = 57600, 921 = 921600, 2000 = 2M)
 
